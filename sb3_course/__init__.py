@@ -1,0 +1,18 @@
+"""sb3-course: the textbook RL algorithms, written from scratch on Stable-Baselines3 and run through the rl-zoo3 trainer."""
+
+from sb3_course.reinforce import REINFORCE
+from sb3_course.version import __version__
+
+
+def register_with_zoo() -> None:
+    """
+    Register sb3-course's algorithms, optuna samplers and converters in rl-zoo3's tables
+    (``rl_zoo3.utils.ALGOS``, ``rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER`` / ``HYPERPARAMS_CONVERTER``),
+    for people who drive the zoo from Python. Idempotent.
+    """
+    from sb3_course.zoo import register_with_zoo as _register
+
+    _register()
+
+
+__all__ = ["REINFORCE", "__version__", "register_with_zoo"]

@@ -1,0 +1,258 @@
+"""
+``sb3-course`` (also ``python -m sb3_course``): rl-zoo3's launcher with our algorithms registered.
+
+Each subcommand takes the zoo's own arguments and runs the zoo's own code, e.g.
+``sb3-course train --algo reinforce --env CartPole-v1`` is ``python -m rl_zoo3.train ...`` plus our algorithms,
+with ``--conf-file`` defaulting to our ``hyperparams/<algo>.yml`` for our algorithms.
+To add a subcommand, write a ``run(prog, argv)`` function and add one line to ``COMMANDS``.
+"""
+
+import argparse
+import os
+import runpy
+import sys
+import warnings
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any, NoReturn
+
+from sb3_course.zoo import OFF_POLICY, OUR_ALGOS, default_conf_file, register_with_zoo
+
+
+@dataclass(frozen=True)
+class Command:
+    """
+    One ``sb3-course`` subcommand.
+
+    :param run: called as ``run(prog, argv)`` with ``prog`` like ``"sb3-course train"`` and the arguments after the name
+    :param help: one-line description for ``sb3-course --help``
+    """
+
+    run: Callable[[str, list[str]], None]
+    help: str
+
+
+class _PreParseError(Exception):
+    pass
+
+
+class _QuietParser(argparse.ArgumentParser):
+    # Raises instead of printing: the zoo's parser reports the real error afterwards
+    def error(self, message: str) -> NoReturn:
+        raise _PreParseError(message)
+
+
+def _peek_args(argv: Sequence[str]) -> argparse.Namespace:
+    """
+    Read ``--algo`` and ``--conf-file`` from the zoo arguments without consuming them.
+
+    :param argv: the arguments given to the zoo
+    :return: namespace with ``algo`` and ``conf_file`` (None when absent or unparsable)
+    """
+    parser = _QuietParser(add_help=False)
+    parser.add_argument("--algo", type=str, default=None)
+    parser.add_argument("-conf", "--conf-file", type=str, default=None)
+    try:
+        args, _ = parser.parse_known_args(list(argv))
+    except _PreParseError:
+        args = argparse.Namespace(algo=None, conf_file=None)
+    return args
+
+
+def _with_default_conf(argv: list[str]) -> list[str]:
+    """
+    Prepend ``--conf-file <our hyperparams/<algo>.yml>`` for our algorithms when the user gave none.
+
+    :param argv: the zoo train arguments
+    :return: the arguments to pass to the zoo
+    """
+    args = _peek_args(argv)
+    if args.algo in OUR_ALGOS and args.conf_file is None:
+        return ["--conf-file", str(default_conf_file(args.algo)), *argv]
+    return argv
+
+
+@contextmanager
+def _zoo_argv(prog: str, argv: list[str]) -> Iterator[None]:
+    """
+    Set ``sys.argv`` for a zoo parser, restore it afterwards.
+
+    :param prog: program name shown in the zoo's usage/errors
+    :param argv: the arguments
+    """
+    saved = sys.argv
+    sys.argv = [prog, *argv]
+    try:
+        yield
+    finally:
+        sys.argv = saved
+
+
+@contextmanager
+def _shrink_replay_buffer(argv: list[str]) -> Iterator[None]:
+    """
+    Load our off-policy algorithms with ``buffer_size=1`` in the zoo's enjoy/record_video,
+    as the zoo does for its own hard-coded ``off_policy_algos``.
+
+    :param argv: the zoo enjoy/record_video arguments
+    """
+    from rl_zoo3.utils import ALGOS
+
+    algo = _peek_args(argv).algo
+    if algo not in OFF_POLICY or algo not in ALGOS:
+        yield
+        return
+    algo_class = ALGOS[algo]
+
+    class _SmallBuffer(algo_class):  # type: ignore[misc,valid-type]
+        @classmethod
+        def load(cls, *args: Any, **kwargs: Any) -> Any:
+            kwargs.setdefault("buffer_size", 1)
+            return algo_class.load(*args, **kwargs)
+
+    ALGOS[algo] = _SmallBuffer
+    try:
+        yield
+    finally:
+        ALGOS[algo] = algo_class
+
+
+def _train(prog: str, argv: list[str]) -> None:
+    from rl_zoo3.train import train
+
+    with _zoo_argv(prog, _with_default_conf(argv)):
+        train()
+
+
+def _enjoy(prog: str, argv: list[str]) -> None:
+    from rl_zoo3.enjoy import enjoy
+
+    with _zoo_argv(prog, argv), _shrink_replay_buffer(argv):
+        enjoy()
+
+
+def _record_video(prog: str, argv: list[str]) -> None:
+    # rl_zoo3.record_video is a script (all its code is under `if __name__ == "__main__"`)
+    with _zoo_argv(prog, argv), _shrink_replay_buffer(argv):
+        runpy.run_module("rl_zoo3.record_video", run_name="__main__", alter_sys=False)
+
+
+def _pop_option(argv: list[str], names: Sequence[str]) -> tuple[str | None, list[str]]:
+    """
+    Remove ``NAME VALUE`` / ``NAME=VALUE`` (last occurrence wins) from ``argv``.
+
+    :param argv: arguments
+    :param names: option spellings, e.g. ``("-o", "--output")``
+    :return: the value (None if absent) and the remaining arguments
+    """
+    value, rest, i = None, [], 0
+    while i < len(argv):
+        arg = argv[i]
+        if arg in names and i + 1 < len(argv):
+            value = argv[i + 1]
+            i += 2
+            continue
+        prefix = next((name for name in names if arg.startswith(f"{name}=")), None)
+        if prefix is not None:
+            value = arg[len(prefix) + 1 :]
+        else:
+            rest.append(arg)
+        i += 1
+    return value, rest
+
+
+def _plot_train(prog: str, argv: list[str]) -> None:
+    from matplotlib import pyplot as plt
+    from rl_zoo3.plots import plot_train
+
+    # Our addition: the zoo's plot_train can only plt.show(), `-o/--output FILE` also saves the figure
+    output, argv = _pop_option(argv, ("-o", "--output"))
+    show = plt.show
+
+    def save_then_show(*args: Any, **kwargs: Any) -> None:
+        if output is not None:
+            plt.gcf().savefig(output)
+            print(f"Saved figure to {output}")
+        show(*args, **kwargs)
+
+    plt.show = save_then_show  # type: ignore[assignment]
+    try:
+        with _zoo_argv(prog, argv):
+            plot_train()
+    finally:
+        plt.show = show
+
+
+def _all_plots(prog: str, argv: list[str]) -> None:
+    from rl_zoo3.plots import all_plots
+
+    with _zoo_argv(prog, argv):
+        all_plots()
+
+
+def _plot_from_file(prog: str, argv: list[str]) -> None:
+    from rl_zoo3.plots import plot_from_file
+
+    with _zoo_argv(prog, argv):
+        plot_from_file()
+
+
+COMMANDS: dict[str, Command] = {
+    "train": Command(_train, "train an agent (rl_zoo3.train, our hyperparams/<algo>.yml by default for our algorithms)"),
+    "enjoy": Command(_enjoy, "run a trained agent (rl_zoo3.enjoy)"),
+    "record-video": Command(_record_video, "record a video of a trained agent (rl_zoo3.record_video)"),
+    "plot-train": Command(_plot_train, "plot training curves (rl_zoo3.plots.plot_train, plus -o/--output FILE to save)"),
+    "all-plots": Command(_all_plots, "plot evaluation results and print a table (rl_zoo3.plots.all_plots)"),
+    "plot-from-file": Command(_plot_from_file, "plot post-processed results (rl_zoo3.plots.plot_from_file)"),
+}
+
+
+def _use_headless_matplotlib() -> None:
+    # Without a display, use the non-interactive Agg backend, unless the user chose a backend
+    if "MPLBACKEND" in os.environ or not sys.platform.startswith("linux"):
+        return
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        os.environ["MPLBACKEND"] = "Agg"
+        # plt.show() has nothing to show then, and says so
+        warnings.filterwarnings("ignore", message=".*non-interactive, and thus cannot be shown", category=UserWarning)
+
+
+def _top_parser(prog: str) -> argparse.ArgumentParser:
+    """
+    :param prog: program name
+    :return: the parser used for ``--help`` and for unknown subcommands
+    """
+    parser = argparse.ArgumentParser(
+        prog=prog,
+        description="rl-zoo3's launcher with the sb3-course algorithms registered "
+        f"(ours: {', '.join(OUR_ALGOS)}). Each command takes the zoo's own arguments: see `{prog} COMMAND --help`.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    subparsers = parser.add_subparsers(title="commands", metavar="COMMAND")
+    for name, command in COMMANDS.items():
+        subparsers.add_parser(name, help=command.help, add_help=False)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """
+    Entry point of ``sb3-course`` and ``python -m sb3_course``.
+
+    :param argv: command line arguments without the program name (default: ``sys.argv[1:]``)
+    """
+    prog = "sb3-course"
+    args = list(sys.argv[1:] if argv is None else argv)
+    parser = _top_parser(prog)
+    if not args or args[0] in ("-h", "--help"):
+        parser.print_help()
+        if not args:
+            parser.exit(2)
+        return
+    # Also accept the zoo's spellings (plot_train, all_plots, ...)
+    name = args[0].replace("_", "-")
+    if name not in COMMANDS:
+        parser.error(f"unknown command {args[0]!r}, choose from: {', '.join(COMMANDS)}")
+    _use_headless_matplotlib()
+    register_with_zoo()
+    COMMANDS[name].run(f"{prog} {name}", args[1:])

@@ -1,0 +1,498 @@
+"""
+REINFORCE: Monte-Carlo policy gradient (Williams, 1992), as taught in the policy-gradient lectures.
+
+Paper: https://link.springer.com/article/10.1007/BF00992696
+"""
+
+import warnings
+from dataclasses import dataclass
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import RolloutBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, Schedule
+from stable_baselines3.common.utils import FloatSchedule, obs_as_tensor, update_learning_rate
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_course.common.episodes import Episode, EpisodeBuffer
+from sb3_course.common.returns import monte_carlo_returns
+from sb3_course.common.spaces import check_spaces
+from sb3_course.reinforce.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, REINFORCEPolicy
+
+SelfREINFORCE = TypeVar("SelfREINFORCE", bound="REINFORCE")
+
+BASELINES = ("none", "mean", "value")
+SUPPORTED_ACTION_SPACES = (spaces.Discrete, spaces.Box, spaces.MultiDiscrete, spaces.MultiBinary)
+SUPPORTED_OBSERVATION_SPACES = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary, spaces.Dict)
+
+
+@dataclass
+class EpisodeBatch:
+    """
+    The finished episodes of one update, flattened over time.
+
+    :param observations: ``s_t`` of every step (tensor, or dict of tensors)
+    :param actions: ``a_t`` of every step
+    :param episode_index: index of the episode each step belongs to
+    :param returns: return estimate ``G_t`` (reward-to-go) or ``R(tau)`` of every step
+    :param value_targets: Monte-Carlo reward-to-go ``G_t`` of every step, the regression target of ``V_phi``
+    :param baselines: ``b(s_t)`` of every step
+    :param advantages: ``returns - baselines``, normalized if ``normalize_advantage``
+    """
+
+    observations: PyTorchObs
+    actions: th.Tensor
+    episode_index: th.Tensor
+    returns: th.Tensor
+    value_targets: th.Tensor
+    baselines: th.Tensor
+    advantages: th.Tensor
+
+
+class REINFORCE(OnPolicyAlgorithm):
+    """
+    REINFORCE (Williams, 1992): vanilla Monte-Carlo policy gradient from complete episodes.
+
+    Each update uses at least ``n_episodes`` finished episodes ``tau_i`` and ascends
+
+    ``grad J(theta) ~ 1/N sum_i sum_t grad log pi_theta(a_t|s_t) (Psi_t - b(s_t))``
+
+    where ``Psi_t`` is the reward-to-go ``G_t = sum_{t' >= t} gamma^(t'-t) r_t'`` (``reward_to_go=True``) or the
+    whole-trajectory return ``R(tau) = sum_t gamma^t r_t`` for every step (``reward_to_go=False``, the first
+    estimator of the slides), and the baseline ``b`` is
+
+    * ``"none"``: ``b = 0``;
+    * ``"mean"``: an exponential moving average of the returns of all earlier batches,
+      ``b <- baseline_decay * b + (1 - baseline_decay) * mean(Psi)``, updated *after* the batch has used it, so
+      that ``b`` never depends on the returns it is subtracted from (the first batch initialises it);
+    * ``"value"``: a learned ``V_phi``, regressed on the Monte-Carlo reward-to-go ``G_t`` for ``n_value_epochs``
+      epochs with its own optimizer and learning rate, after the baseline was computed. With the reward-to-go the
+      baseline is ``V_phi(s_t)``; with ``R(tau)``, which also holds the rewards before ``t``, it is the expected
+      whole return ``V_phi(s_0)`` of the episode's first state (any function of the history before ``a_t`` keeps
+      the estimator unbiased; ``V_phi(s_t)`` would not track the rewards already received).
+
+    The loss is the textbook line ``-(log_prob * advantages).mean()`` (mean over the batch's steps), minus
+    ``ent_coef`` times the mean entropy.
+
+    **Partial episodes**: with ``n_envs > 1`` an update happens as soon as ``n_episodes`` episodes have finished;
+    the episodes still running in the other envs are kept and continued by the next rollout, so every step is used
+    exactly once and none is dropped (their first steps were sampled by the policy before the update). With one env
+    no episode ever crosses an update. A ``learn()`` call that resets the env discards the unfinished episodes.
+    Each rollout runs until the episodes are complete, so ``learn`` may overshoot ``total_timesteps``.
+
+    **Truncation is not termination**: when a time limit cuts an episode off, ``V_phi(s_T)`` of the final
+    observation is added as ``gamma^(T-t) V_phi(s_T)`` to its returns. Without the value baseline there is nothing
+    to bootstrap with: the cut-off episode is treated as if it had ended there (returns near the cut are biased low).
+
+    ``train/grad_var`` is the variance of the gradient estimator: with ``g_i = sum_t grad log pi(a_t|s_t) A_t`` the
+    gradient of episode ``i`` (the same advantages as the loss), it is ``trace(Cov[g_i]) / N``, the unbiased sample
+    covariance over the ``N`` episodes of the batch divided by ``N`` — the variance of ``1/N sum_i g_i``, the
+    slides' estimator. The ``N`` per-episode gradients come from one batched backward pass.
+
+    :param policy: The policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy)
+    :param env: The environment to learn from (if registered in Gym, can be str)
+    :param learning_rate: Learning rate of the policy, it can be a function of the progress remaining (from 1 to 0)
+    :param n_episodes: Minimum number of finished episodes (over all envs) per update
+    :param gamma: Discount factor
+    :param reward_to_go: Use the reward-to-go ``G_t`` instead of the whole-trajectory return ``R(tau)``
+    :param baseline: ``"none"``, ``"mean"`` (moving average of returns) or ``"value"`` (learned ``V_phi(s)``)
+    :param baseline_decay: Decay of the moving average for ``baseline="mean"``, in [0, 1)
+    :param vf_learning_rate: Learning rate of the critic for ``baseline="value"`` (float or schedule);
+        ``None`` uses ``learning_rate``
+    :param n_value_epochs: Number of epochs of regression of ``V_phi`` on the returns at each update
+    :param value_batch_size: Minibatch size of that regression (``None``: the whole batch at once)
+    :param normalize_advantage: Normalize the advantages over the batch (zero mean, unit std)
+    :param ent_coef: Entropy coefficient of the loss
+    :param max_grad_norm: Maximum norm of the policy gradient (clipping); ``None``: no clipping
+    :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
+        the reported success rate, mean episode length, and mean reward over
+    :param tensorboard_log: the log location for tensorboard (if None, no logging)
+    :param policy_kwargs: additional arguments to be passed to the policy on creation
+    :param verbose: Verbosity level: 0 for no output, 1 for info messages, 2 for debug messages
+    :param seed: Seed for the pseudo random generators
+    :param device: Device (cpu, cuda, ...) on which the code should be run.
+        Setting it to auto, the code will be run on the GPU if possible.
+    :param _init_setup_model: Whether or not to build the network at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": MlpPolicy,
+        "CnnPolicy": CnnPolicy,
+        "MultiInputPolicy": MultiInputPolicy,
+    }
+    policy: REINFORCEPolicy  # type: ignore[assignment]
+    rollout_buffer: EpisodeBuffer  # type: ignore[assignment]
+    vf_lr_schedule: Schedule
+
+    def __init__(
+        self,
+        policy: str | type[REINFORCEPolicy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 1e-3,
+        n_episodes: int = 8,
+        gamma: float = 0.99,
+        reward_to_go: bool = True,
+        baseline: str = "value",
+        baseline_decay: float = 0.9,
+        vf_learning_rate: float | Schedule | None = None,
+        n_value_epochs: int = 5,
+        value_batch_size: int | None = None,
+        normalize_advantage: bool = False,
+        ent_coef: float = 0.0,
+        max_grad_norm: float | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ):
+        super().__init__(
+            policy,  # type: ignore[arg-type]
+            env,
+            learning_rate=learning_rate,
+            n_steps=1,  # not used: rollouts last until n_episodes episodes are complete
+            gamma=gamma,
+            gae_lambda=1.0,  # not used: Monte-Carlo returns
+            ent_coef=ent_coef,
+            vf_coef=0.0,  # not used: the critic has its own optimizer
+            max_grad_norm=max_grad_norm,  # type: ignore[arg-type]
+            use_sde=False,  # not supported by REINFORCE
+            sde_sample_freq=-1,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        self.n_episodes = n_episodes
+        self.reward_to_go = reward_to_go
+        self.baseline = baseline
+        self.baseline_decay = baseline_decay
+        self.vf_learning_rate = vf_learning_rate
+        self.n_value_epochs = n_value_epochs
+        self.value_batch_size = value_batch_size
+        self.normalize_advantage = normalize_advantage
+        # moving-average baseline b (``baseline="mean"``), saved with the model
+        self.mean_baseline: float | None = None
+        self._check_hyperparameters()
+        if _init_setup_model:
+            self._setup_model()
+
+    def _check_hyperparameters(self) -> None:
+        def require(condition: bool, name: str, accepted: str) -> None:
+            if not condition:
+                raise ValueError(f"Invalid {name}={getattr(self, name)!r}: expected {accepted}")
+
+        require(isinstance(self.n_episodes, int) and self.n_episodes >= 1, "n_episodes", "an integer >= 1")
+        require(0.0 <= self.gamma <= 1.0, "gamma", "a float in [0, 1]")
+        require(self.baseline in BASELINES, "baseline", f"one of {BASELINES}")
+        require(0.0 <= self.baseline_decay < 1.0, "baseline_decay", "a float in [0, 1)")
+        require(isinstance(self.n_value_epochs, int) and self.n_value_epochs >= 1, "n_value_epochs", "an integer >= 1")
+        require(self.value_batch_size is None or self.value_batch_size >= 1, "value_batch_size", "None or an integer >= 1")
+        require(bool(np.isfinite(self.ent_coef)), "ent_coef", "a finite float")
+        require(self.max_grad_norm is None or self.max_grad_norm > 0, "max_grad_norm", "None or a float > 0")
+        for name in ("learning_rate", "vf_learning_rate"):
+            value = getattr(self, name)
+            require(value is None or callable(value) or value > 0, name, "a float > 0 or a schedule")
+
+    def _setup_model(self) -> None:
+        check_spaces(self, SUPPORTED_OBSERVATION_SPACES, SUPPORTED_ACTION_SPACES)
+        self._setup_lr_schedule()
+        vf_learning_rate = self.learning_rate if self.vf_learning_rate is None else self.vf_learning_rate
+        self.vf_lr_schedule = FloatSchedule(vf_learning_rate)
+        self.set_random_seed(self.seed)
+        self.rollout_buffer = EpisodeBuffer(self.n_envs, self.observation_space)
+        value_baseline = self.baseline == "value"
+        self.policy = self.policy_class(  # type: ignore[assignment]
+            self.observation_space,
+            self.action_space,
+            self.lr_schedule,
+            value_baseline=value_baseline,
+            vf_lr_schedule=self.vf_lr_schedule,
+            **self.policy_kwargs,
+        )
+        self.policy = self.policy.to(self.device)
+        self._maybe_recommend_cpu("REINFORCEPolicy")
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        env_will_reset = reset_num_timesteps or self._last_obs is None
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        if env_will_reset:
+            n_discarded = self.rollout_buffer.reset()
+            if n_discarded > 0 and self.verbose >= 1:
+                warnings.warn(f"The env was reset: {n_discarded} steps of unfinished episodes were discarded")
+        return result
+
+    def collect_rollouts(
+        self,
+        env: VecEnv,
+        callback: BaseCallback,
+        rollout_buffer: RolloutBuffer,  # type: ignore[override]
+        n_rollout_steps: int,
+    ) -> bool:
+        """
+        Run the current policy in every env until ``n_episodes`` episodes are finished.
+
+        :param env: The training environment
+        :param callback: Callback that will be called at each step (and at the beginning and end of the rollout)
+        :param rollout_buffer: The :class:`EpisodeBuffer` to fill
+        :param n_rollout_steps: Not used: the rollout lasts until enough episodes are complete
+        :return: True if the rollout completed, False if a callback stopped it
+        """
+        assert self._last_obs is not None, "No previous observation was provided"
+        episode_buffer: EpisodeBuffer = rollout_buffer  # type: ignore[assignment]
+        self.policy.set_training_mode(False)
+        callback.on_rollout_start()
+        while episode_buffer.n_finished < self.n_episodes:
+            with th.no_grad():
+                actions = self.policy(obs_as_tensor(self._last_obs, self.device)).cpu().numpy()  # type: ignore[arg-type]
+            # the Gaussian's samples are stored as drawn; the env gets them clipped to its bounds
+            clipped_actions = actions
+            if isinstance(self.action_space, spaces.Box):
+                clipped_actions = np.clip(actions, self.action_space.low, self.action_space.high)
+            new_obs, rewards, dones, infos = env.step(clipped_actions)
+            self.num_timesteps += env.num_envs
+            self._update_info_buffer(infos, dones)
+            episode_buffer.add(self._last_obs, actions, rewards, dones, infos)  # type: ignore[arg-type]
+
+            callback.update_locals(locals())
+            continue_training = callback.on_step()
+            # stored and advanced even when a callback stops training: a later learn() continues without a gap
+            self._last_obs = new_obs  # type: ignore[assignment]
+            self._last_episode_starts = dones
+            if not continue_training:
+                return False
+
+        callback.update_locals(locals())
+        callback.on_rollout_end()
+        return True
+
+    def train(self) -> None:
+        """Update the policy (and the critic) from the finished episodes of the last rollout."""
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        episodes = self.rollout_buffer.pop_finished()
+        batch = self.make_batch(episodes)
+
+        log_prob, entropy = self.policy.evaluate_actions(batch.observations, batch.actions)
+        # the textbook line: gradient ascent on log pi * advantage (advantages carry no gradient)
+        policy_loss = -(log_prob * batch.advantages).mean()
+        assert entropy is not None  # every SB3 distribution of the supported spaces has one
+        entropy_mean = entropy.mean()
+        loss = policy_loss - self.ent_coef * entropy_mean
+
+        grad_var = self._gradient_variance(log_prob, batch.advantages, batch.episode_index, len(episodes))
+        self.policy.optimizer.zero_grad()
+        loss.backward()
+        max_norm = float("inf") if self.max_grad_norm is None else self.max_grad_norm
+        grad_norm = th.nn.utils.clip_grad_norm_(self.policy.actor_parameters(), max_norm)
+        self.policy.optimizer.step()
+
+        if self.baseline == "value":
+            value_loss = self._fit_value(batch.observations, batch.value_targets)
+            self.logger.record("train/value_loss", value_loss)
+        self._n_updates += 1
+
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/n_episodes", len(episodes))
+        self.logger.record("train/n_steps", len(batch.actions))
+        self.logger.record("train/policy_loss", policy_loss.item())
+        self.logger.record("train/entropy", entropy_mean.item())
+        self.logger.record("train/baseline", batch.baselines.mean().item())
+        self.logger.record("train/grad_norm", grad_norm.item())
+        self.logger.record("train/grad_var", grad_var)
+
+    def make_batch(self, episodes: list[Episode]) -> EpisodeBatch:
+        """
+        Flatten finished episodes and compute the returns, baselines and advantages used in the loss.
+
+        :param episodes: finished episodes, at least one
+        :return: the batch, as tensors on the model's device
+        """
+        observations = _concatenate([episode.observations for episode in episodes])
+        obs_tensor = obs_as_tensor(observations, self.device)  # type: ignore[arg-type]
+        actions = th.as_tensor(np.concatenate([episode.actions for episode in episodes]), device=self.device)
+        if isinstance(self.action_space, spaces.Box):
+            # the Gaussian is over the flattened action (multi-dimensional Box spaces), as in SB3's RolloutBuffer
+            actions = actions.reshape(len(actions), -1)
+        lengths = np.array([len(episode) for episode in episodes])
+        episode_index = th.as_tensor(np.repeat(np.arange(len(episodes)), lengths), device=self.device)
+
+        values, last_values = self._critic_values(obs_tensor, episodes)
+        returns = np.concatenate(
+            [
+                monte_carlo_returns(episode.rewards, self.gamma, self.reward_to_go, last_value)
+                for episode, last_value in zip(episodes, last_values, strict=True)
+            ]
+        )
+        value_targets = returns
+        if not self.reward_to_go:
+            # the critic always learns the value of s_t: the reward-to-go from t
+            value_targets = np.concatenate(
+                [
+                    monte_carlo_returns(episode.rewards, self.gamma, True, last_value)
+                    for episode, last_value in zip(episodes, last_values, strict=True)
+                ]
+            )
+        baselines = self._baselines(returns, values, lengths)
+        advantages = returns - baselines
+        if self.normalize_advantage and len(advantages) > 1:
+            advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+
+        def to_tensor(array: np.ndarray) -> th.Tensor:
+            return th.as_tensor(array, dtype=th.float32, device=self.device)
+
+        return EpisodeBatch(
+            observations=obs_tensor,
+            actions=actions,
+            episode_index=episode_index,
+            returns=to_tensor(returns),
+            value_targets=to_tensor(value_targets),
+            baselines=to_tensor(baselines),
+            advantages=to_tensor(advantages),
+        )
+
+    def _critic_values(self, obs_tensor: PyTorchObs, episodes: list[Episode]) -> tuple[np.ndarray | None, np.ndarray]:
+        """
+        :return: ``V_phi(s_t)`` of every step (None without critic) and the bootstrap value ``V(s_T)`` of every
+            episode: ``V_phi`` of the final observation when the episode was truncated, 0 when it terminated
+            (and 0 for every episode without critic)
+        """
+        last_values = np.zeros(len(episodes))
+        if self.baseline != "value":
+            return None, last_values
+        truncated = [i for i, episode in enumerate(episodes) if episode.truncated]
+        # the critic is evaluated in eval mode (dropout, batch norm), as SB3 does during rollouts
+        training = self.policy.training
+        self.policy.set_training_mode(False)
+        with th.no_grad():
+            values = self.policy.predict_values(obs_tensor).cpu().numpy()
+            if truncated:
+                final_obs = _concatenate([_add_batch_dim(episodes[i].final_observation) for i in truncated])
+                final_tensor = obs_as_tensor(final_obs, self.device)  # type: ignore[arg-type]
+                # truncation is not termination: bootstrap with V(s_T) (SB3 #633)
+                last_values[truncated] = self.policy.predict_values(final_tensor).cpu().numpy()
+        self.policy.set_training_mode(training)
+        return values, last_values
+
+    def _baselines(self, returns: np.ndarray, values: np.ndarray | None, lengths: np.ndarray) -> np.ndarray:
+        """
+        :param returns: ``Psi_t`` of every step
+        :param values: ``V_phi(s_t)`` of every step (``baseline="value"``)
+        :param lengths: length of every episode
+        :return: ``b`` of every step; updates the moving average for ``baseline="mean"``
+        """
+        if self.baseline == "value":
+            assert values is not None
+            if self.reward_to_go:
+                return values
+            # R(tau) includes the rewards before t: its baseline is the expected whole return V(s_0), per episode
+            first_steps = np.cumsum(lengths) - lengths
+            return np.repeat(values[first_steps], lengths)
+        if self.baseline == "none":
+            return np.zeros_like(returns)
+        batch_mean = float(returns.mean())
+        # b comes from earlier batches only; the first batch initialises it
+        baseline = batch_mean if self.mean_baseline is None else self.mean_baseline
+        self.mean_baseline = self.baseline_decay * baseline + (1.0 - self.baseline_decay) * batch_mean
+        return np.full_like(returns, baseline)
+
+    def _gradient_variance(self, log_prob: th.Tensor, advantages: th.Tensor, episode_index: th.Tensor, n: int) -> float:
+        """
+        ``trace(Cov[g_i]) / N`` with ``g_i = sum_t grad log pi(a_t|s_t) A_t`` the gradient of episode ``i``.
+
+        :return: the estimate, ``nan`` with a single episode
+        """
+        if n < 2:
+            return float("nan")
+        per_episode = th.zeros(n, device=log_prob.device).index_add(0, episode_index, log_prob * advantages)
+        params = self.policy.actor_parameters()
+        # one batched backward pass: row i of the identity selects episode i
+        grads = th.autograd.grad(
+            per_episode, params, grad_outputs=th.eye(n, device=log_prob.device), retain_graph=True, is_grads_batched=True
+        )
+        flat = th.cat([grad.reshape(n, -1) for grad in grads], dim=1)
+        return (flat.var(dim=0, unbiased=True).sum() / n).item()
+
+    def _fit_value(self, observations: PyTorchObs, value_targets: th.Tensor) -> float:
+        """
+        Regress ``V_phi(s_t)`` on the Monte-Carlo returns (MSE) for ``n_value_epochs`` epochs.
+
+        :return: the mean loss of the last epoch
+        """
+        update_learning_rate(self.policy.value_optimizer, self.vf_lr_schedule(self._current_progress_remaining))
+        n_samples = len(value_targets)
+        batch_size = n_samples if self.value_batch_size is None else self.value_batch_size
+        losses: list[float] = []
+        for _ in range(self.n_value_epochs):
+            losses = []
+            for indices in th.randperm(n_samples, device=self.device).split(batch_size):
+                obs = observations if batch_size >= n_samples else _take(observations, indices)
+                target = value_targets if batch_size >= n_samples else value_targets[indices]
+                value_loss = th.nn.functional.mse_loss(self.policy.predict_values(obs), target)
+                self.policy.value_optimizer.zero_grad()
+                value_loss.backward()
+                self.policy.value_optimizer.step()
+                losses.append(value_loss.item())
+        return float(np.mean(losses))
+
+    def learn(
+        self: SelfREINFORCE,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str = "REINFORCE",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfREINFORCE:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts = ["policy", "policy.optimizer"]
+        if self.baseline == "value":
+            state_dicts.append("policy.value_optimizer")
+        return state_dicts, []
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "vf_lr_schedule"]
+
+
+def _concatenate(items: list[Any]) -> Any:
+    if isinstance(items[0], dict):
+        return {key: np.concatenate([item[key] for item in items]) for key in items[0]}
+    return np.concatenate(items)
+
+
+def _add_batch_dim(obs: Any) -> Any:
+    if isinstance(obs, dict):
+        return {key: np.asarray(value)[None] for key, value in obs.items()}
+    return np.asarray(obs)[None]
+
+
+def _take(obs: PyTorchObs, indices: th.Tensor) -> PyTorchObs:
+    if isinstance(obs, dict):
+        return {key: value[indices] for key, value in obs.items()}
+    return obs[indices]

@@ -1,0 +1,161 @@
+"""
+Glue between sb3-course and rl-zoo3: register our algorithms, optuna samplers and default hyperparameter files
+in the zoo's own tables, so that the zoo's ``train``/``enjoy``/``record_video`` run them unchanged.
+
+To add an algorithm, write its sampler/converter below and add one line to ``OUR_ALGOS``.
+"""
+
+import importlib
+import importlib.resources
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from torch import nn
+
+if TYPE_CHECKING:
+    from optuna.trial import BaseTrial
+
+# Signatures of the zoo's optuna sampler and converter tables (rl_zoo3.hyperparams_opt)
+Sampler = Callable[["BaseTrial", int, int, dict], dict[str, Any]]
+Converter = Callable[[dict[str, Any]], dict[str, Any]]
+
+_NET_ARCH: dict[str, dict[str, list[int]]] = {
+    "tiny": dict(pi=[64], vf=[64]),
+    "small": dict(pi=[64, 64], vf=[64, 64]),
+    "medium": dict(pi=[256, 256], vf=[256, 256]),
+}
+_ACTIVATION_FN: dict[str, type[nn.Module]] = {
+    "tanh": nn.Tanh,
+    "relu": nn.ReLU,
+    "elu": nn.ELU,
+    "leaky_relu": nn.LeakyReLU,
+}
+
+
+def convert_reinforce_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
+    """
+    Convert the raw values stored in an optuna trial (``trial.params``) into REINFORCE constructor kwargs.
+    Mirrors ``rl_zoo3.hyperparams_opt.convert_onpolicy_params`` (used by the zoo for ``--trial-id``).
+
+    :param sampled_params: the trial's parameters, as sampled by ``sample_reinforce_params``
+    :return: keyword arguments for ``REINFORCE``
+    """
+    hyperparams = sampled_params.copy()
+    hyperparams["gamma"] = 1 - hyperparams.pop("one_minus_gamma")
+    if "one_minus_baseline_decay" in hyperparams:
+        hyperparams["baseline_decay"] = 1 - hyperparams.pop("one_minus_baseline_decay")
+    net_arch = _NET_ARCH[hyperparams.pop("net_arch")]
+    activation_fn = _ACTIVATION_FN[hyperparams.pop("activation_fn")]
+    return {"policy_kwargs": {"net_arch": net_arch, "activation_fn": activation_fn}, **hyperparams}
+
+
+def sample_reinforce_params(trial: "BaseTrial", n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
+    """
+    Optuna sampler for REINFORCE hyperparameters (same signature as the zoo's samplers).
+
+    :param trial: the optuna trial (``optuna.Trial`` or ``optuna.trial.FixedTrial``)
+    :param n_actions: dimension of a continuous action space (0 for discrete), unused
+    :param n_envs: number of parallel envs, unused
+    :param additional_args: extra zoo arguments (HER settings), unused
+    :return: keyword arguments for ``REINFORCE``
+    """
+    baseline = trial.suggest_categorical("baseline", ["none", "mean", "value"])
+    sampled_params: dict[str, Any] = {
+        "n_episodes": trial.suggest_categorical("n_episodes", [1, 2, 4, 8, 16, 32]),
+        "one_minus_gamma": trial.suggest_float("one_minus_gamma", 0.0001, 0.03, log=True),
+        "learning_rate": trial.suggest_float("learning_rate", 1e-5, 0.01, log=True),
+        "baseline": baseline,
+        "normalize_advantage": trial.suggest_categorical("normalize_advantage", [False, True]),
+        "ent_coef": trial.suggest_float("ent_coef", 0.00000001, 0.1, log=True),
+        "max_grad_norm": trial.suggest_float("max_grad_norm", 0.3, 5.0),
+        "net_arch": trial.suggest_categorical("net_arch", ["tiny", "small", "medium"]),
+        "activation_fn": trial.suggest_categorical("activation_fn", ["tanh", "relu"]),
+    }
+    # Conditional parameters: only sampled when the baseline uses them
+    if baseline == "mean":
+        sampled_params["one_minus_baseline_decay"] = trial.suggest_float("one_minus_baseline_decay", 0.001, 0.5, log=True)
+    elif baseline == "value":
+        sampled_params["n_value_epochs"] = trial.suggest_categorical("n_value_epochs", [1, 5, 10, 20])
+    # Display true values
+    trial.set_user_attr("gamma", 1 - sampled_params["one_minus_gamma"])
+    return convert_reinforce_params(sampled_params)
+
+
+@dataclass(frozen=True)
+class ZooAlgo:
+    """
+    How one of our algorithms plugs into the zoo.
+
+    :param class_path: ``"module:ClassName"``, imported lazily by ``register_with_zoo()``
+    :param sampler: optuna sampler for ``-optimize`` (None: no hyperparameter search)
+    :param converter: turns ``trial.params`` back into constructor kwargs (None: no ``--trial-id`` loading)
+    :param off_policy: whether the algorithm has a replay buffer (shrunk to 1 by ``sb3-course enjoy``)
+    """
+
+    class_path: str
+    sampler: Sampler | None = None
+    converter: Converter | None = None
+    off_policy: bool = False
+
+    def load_class(self) -> type:
+        """
+        :return: the algorithm class
+        """
+        module_name, class_name = self.class_path.split(":")
+        return getattr(importlib.import_module(module_name), class_name)
+
+
+# The zoo's --algo name of each of our algorithms: one line each
+OUR_ALGOS: dict[str, ZooAlgo] = {
+    "reinforce": ZooAlgo("sb3_course.reinforce:REINFORCE", sample_reinforce_params, convert_reinforce_params),
+}
+
+# Our algorithms with a replay buffer. The zoo's enjoy()/record_video only shrink the buffer of a hard-coded
+# list (off_policy_algos); sb3_course.cli passes buffer_size=1 for these ones (see cli._shrink_replay_buffer).
+OFF_POLICY: frozenset[str] = frozenset(name for name, spec in OUR_ALGOS.items() if spec.off_policy)
+
+
+def register_with_zoo() -> None:
+    """
+    Put our algorithms into ``rl_zoo3.utils.ALGOS`` and their samplers/converters into
+    ``rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER`` / ``HYPERPARAMS_CONVERTER``.
+    The zoo's dicts are mutated in place (train/enjoy/record_video imported them by reference). Idempotent.
+    """
+    from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
+    from rl_zoo3.utils import ALGOS
+
+    for name, spec in OUR_ALGOS.items():
+        ALGOS[name] = spec.load_class()
+        # (the zoo's dicts are typed by their first values, hence the ignores)
+        if spec.sampler is not None:
+            HYPERPARAMS_SAMPLER[name] = spec.sampler  # type: ignore[assignment]
+        if spec.converter is not None:
+            HYPERPARAMS_CONVERTER[name] = spec.converter  # type: ignore[assignment]
+
+
+def default_conf_file(algo: str) -> Path:
+    """
+    Path of our default hyperparameter file for ``algo``: ``sb3_course/hyperparams/<algo>.yml`` in an installed wheel,
+    ``<repo>/hyperparams/<algo>.yml`` in a source checkout.
+
+    :param algo: the zoo name of the algorithm (e.g. ``"reinforce"``)
+    :return: the path of the first existing candidate (the packaged one when none exists)
+    """
+    filename = f"{algo}.yml"
+    candidates: list[Path] = []
+    try:
+        resource = importlib.resources.files("sb3_course.hyperparams") / filename
+        # The zoo opens a path on disk (not a zip member)
+        if isinstance(resource, Path):
+            candidates.append(resource)
+    except ModuleNotFoundError:
+        pass
+    import sb3_course
+
+    candidates.append(Path(sb3_course.__file__).resolve().parents[1] / "hyperparams" / filename)
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
+    return candidates[0]
