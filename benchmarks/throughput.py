@@ -1,63 +1,69 @@
 """
-Throughput of REINFORCE against SB3's A2C on CartPole-v1, measured in the same run (same machine, same moment).
+Throughput of REINFORCE against SB3's A2C on CartPole-v1, measured in the same run.
 
-    python benchmarks/throughput.py --n-envs 8 --timesteps 50000 --repeats 3
+    python benchmarks/throughput.py --timesteps 100000 --repeats 3
 
-Both use ``net_arch=[64, 64]`` and the same ``DummyVecEnv``; fps = environment steps / wall-clock seconds of
-``learn()``, training included. Runs alternate (A2C, REINFORCE, A2C, ...) so that machine noise hits both alike.
+Each algorithm trains with its shipped hyperparameters for CartPole-v1 (ours from ``hyperparams/reinforce.yml``, A2C
+from the zoo's ``a2c.yml``: 8 envs each) and the same ``net_arch=[64, 64]``, on the same ``DummyVecEnv`` set-up, one
+torch thread. fps = environment steps / wall-clock seconds of ``learn()``, updates included (what SB3 logs as
+``time/fps``). Runs alternate A2C, REINFORCE, A2C, ... so that machine noise hits both alike; the ratio is taken per
+repeat and of the medians.
 """
 
 import argparse
 import json
 import time
+from pathlib import Path
+from typing import Any
 
+import rl_zoo3
 import torch as th
+import yaml
+from rl_zoo3.utils import linear_schedule
 from stable_baselines3 import A2C
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_course import REINFORCE
+from sb3_course.zoo import default_conf_file
+
+ENV_ID = "CartPole-v1"
+ALGOS = {"a2c": A2C, "reinforce": REINFORCE}
 
 
-def measure(algo: str, n_envs: int, timesteps: int, seed: int, baseline: str) -> float:
-    env = make_vec_env("CartPole-v1", n_envs=n_envs, seed=seed)
-    policy_kwargs = dict(net_arch=[64, 64])
-    if algo == "a2c":
-        model = A2C("MlpPolicy", env, seed=seed, policy_kwargs=policy_kwargs, device="cpu")
-    else:
-        model = REINFORCE(
-            "MlpPolicy", env, seed=seed, n_episodes=n_envs, baseline=baseline, policy_kwargs=policy_kwargs, device="cpu"
-        )
+def shipped_hyperparameters(algo: str) -> dict[str, Any]:
+    """The CartPole-v1 entry of the algorithm's shipped yml, as constructor kwargs (plus ``n_envs``)."""
+    path = default_conf_file(algo) if algo == "reinforce" else Path(rl_zoo3.__file__).parent / "hyperparams" / f"{algo}.yml"
+    hyperparams = dict(yaml.safe_load(Path(path).read_text())[ENV_ID])
+    del hyperparams["n_timesteps"], hyperparams["policy"]
+    if isinstance(hyperparams.get("learning_rate"), str):
+        hyperparams["learning_rate"] = linear_schedule(hyperparams["learning_rate"].removeprefix("lin_"))
+    hyperparams["policy_kwargs"] = dict(net_arch=[64, 64])
+    return hyperparams
+
+
+def measure(algo: str, timesteps: int, seed: int) -> float:
+    hyperparams = shipped_hyperparameters(algo)
+    env = make_vec_env(ENV_ID, n_envs=hyperparams.pop("n_envs"), seed=seed)
+    model = ALGOS[algo]("MlpPolicy", env, seed=seed, device="cpu", **hyperparams)
     start = time.perf_counter()
     model.learn(timesteps)
-    elapsed = time.perf_counter() - start
-    return model.num_timesteps / elapsed
+    return model.num_timesteps / (time.perf_counter() - start)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--n-envs", type=int, default=8)
-    parser.add_argument("--timesteps", type=int, default=50_000)
+    parser.add_argument("--timesteps", type=int, default=100_000)
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--baseline", default="value", choices=["none", "mean", "value"])
-    parser.add_argument("--num-threads", type=int, default=1)
     args = parser.parse_args()
-    th.set_num_threads(args.num_threads)
-    results: dict[str, list[float]] = {"a2c": [], "reinforce": []}
+    th.set_num_threads(1)
+    fps: dict[str, list[float]] = {algo: [] for algo in ALGOS}
     for repeat in range(args.repeats):
-        for algo in results:
-            results[algo].append(measure(algo, args.n_envs, args.timesteps, seed=repeat, baseline=args.baseline))
-            print(f"{algo:9s} repeat {repeat}: {results[algo][-1]:8.0f} fps", flush=True)
-    ratios = [r / a for r, a in zip(results["reinforce"], results["a2c"], strict=True)]
-    print(
-        json.dumps(
-            {
-                "fps": results,
-                "ratio_per_repeat": ratios,
-                "ratio_of_medians": sorted(results["reinforce"])[len(ratios) // 2] / sorted(results["a2c"])[len(ratios) // 2],
-            },
-            indent=1,
-        )
-    )
+        for algo in ALGOS:
+            fps[algo].append(measure(algo, args.timesteps, seed=repeat))
+            print(f"{algo:9s} repeat {repeat}: {fps[algo][-1]:8.0f} fps", flush=True)
+    median = {algo: sorted(values)[len(values) // 2] for algo, values in fps.items()}
+    ratios = [r / a for r, a in zip(fps["reinforce"], fps["a2c"], strict=True)]
+    print(json.dumps({"fps": fps, "ratio_per_repeat": ratios, "ratio_of_medians": median["reinforce"] / median["a2c"]}))
 
 
 if __name__ == "__main__":

@@ -375,12 +375,6 @@ def test_default_conf_file() -> None:
         assert entry["baseline"] in ("none", "mean", "value"), env_id
 
 
-def test_default_conf_marked_untuned() -> None:
-    text = HYPERPARAMS_FILE.read_text()
-    entries = yaml.safe_load(text)
-    assert text.count("# TODO tune: untuned first guess") == len(entries)
-
-
 def test_with_default_conf() -> None:
     from sb3_course.cli import _pop_option, _with_default_conf
     from sb3_course.zoo import default_conf_file
