@@ -36,39 +36,37 @@ Acrobot-v1:
   ent_coef: 0.0
   policy_kwargs: "dict(net_arch=[64, 64])"
 
-# TODO tune: untuned first guess
+# Tuned 2026-12-13 (greedy 10 episodes every 100k steps, seed 0, 1M steps): constant 3e-3 ended at -30/-15/-19
+# (best -15); 1e-3 ended at -118/-78/-75. Not solved (200). See docs/benchmarks.md.
 LunarLander-v3:
   n_envs: 16
   n_timesteps: !!float 1e6
   policy: 'MlpPolicy'
   n_episodes: 16
-  learning_rate: lin_1e-3
+  learning_rate: !!float 3e-3
   gamma: 0.99
   reward_to_go: True
   baseline: 'value'
   n_value_epochs: 5
   normalize_advantage: True
-  ent_coef: 0.01
-  max_grad_norm: 0.5
   policy_kwargs: "dict(net_arch=[64, 64])"
 
-# TODO tune: untuned first guess
+# Tuned 2026-12-13 (greedy 10 episodes every 50k steps, seed 0, 300k steps): 3e-3 reached -865 at best (last
+# -1032), 1e-3 -940. Plain Monte-Carlo REINFORCE is far from solving Pendulum (-150): reported, not tuned further.
 Pendulum-v1:
   n_envs: 8
-  n_timesteps: !!float 5e5
+  n_timesteps: !!float 3e5
   policy: 'MlpPolicy'
   n_episodes: 8
-  learning_rate: !!float 1e-3
-  gamma: 0.95
+  learning_rate: !!float 3e-3
+  gamma: 0.9
   reward_to_go: True
   baseline: 'value'
   n_value_epochs: 5
   normalize_advantage: True
-  ent_coef: 0.0
-  max_grad_norm: 0.5
-  policy_kwargs: "dict(net_arch=[64, 64], log_std_init=-0.5, ortho_init=False)"
+  policy_kwargs: "dict(net_arch=[64, 64])"
 
-# TODO tune: untuned first guess
+# Not tuned: a conservative first guess for any other env (4 envs, constant 1e-3, value baseline).
 default:
   n_envs: 4
   n_timesteps: !!float 1e5
