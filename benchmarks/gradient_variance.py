@@ -3,7 +3,10 @@ Variance of REINFORCE's policy-gradient estimator on one frozen policy, for ever
 
     python benchmarks/gradient_variance.py --pretrain-steps 10000 --n-batches 200 --seed 0
 
-A REINFORCE policy is trained briefly on CartPole-v1 (so that episode returns vary), then frozen. Its critic is fitted
+A REINFORCE policy is trained briefly on CartPole-v1 (so that episode returns vary), then frozen. The estimators use
+``--gamma`` (default 1: undiscounted, so that all six settings estimate the same gradient, the setting in which the
+lectures compare their variances; with gamma < 1 the whole-trajectory return saturates at 1 / (1 - gamma) and its
+advantages, hence its gradients, shrink, which makes variances of different quantities incomparable). Its critic is fitted
 to the frozen policy, and the moving-average baseline is set to the frozen policy's mean return. Then ``n_batches``
 batches of ``n_episodes`` episodes are drawn, and on the *same* batches every setting computes its estimate
 ``g_hat = 1/N sum_i sum_t grad log pi(a_t|s_t) A_t`` (no advantage normalization, no update). Reported:
@@ -50,16 +53,19 @@ def main() -> None:
     parser.add_argument("--n-batches", type=int, default=200)
     parser.add_argument("--n-episodes", type=int, default=8)
     parser.add_argument("--critic-batches", type=int, default=100)
+    parser.add_argument("--critic-epochs", type=int, default=50, help="regression epochs of the critic per batch")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--gamma", type=float, default=1.0, help="discount of the estimators (1: one common gradient)")
     args = parser.parse_args()
     th.set_num_threads(1)
 
     model = REINFORCE(
         "MlpPolicy", "CartPole-v1", n_episodes=args.n_episodes, learning_rate=1e-2, normalize_advantage=True,
-        n_value_epochs=10, seed=args.seed, device="cpu",
+        n_value_epochs=args.critic_epochs, seed=args.seed, device="cpu",
     )  # fmt: skip
     model.learn(args.pretrain_steps)
     model.normalize_advantage = False
+    model.gamma = args.gamma
     model.policy.set_training_mode(False)
 
     # fit the critic to the frozen policy; the mean baseline is the frozen policy's mean return
@@ -74,6 +80,10 @@ def main() -> None:
             returns[rtg].extend(model.make_batch(episodes).returns.tolist())
         model.reward_to_go = True
     mean_baselines = {rtg: float(np.mean(values)) for rtg, values in returns.items()}
+    # how well the critic fits the frozen policy's returns, on fresh episodes
+    batch = model.make_batch(draw_episodes(model, 4 * args.n_episodes))
+    residual = (batch.value_targets - batch.baselines).var() / batch.value_targets.var()
+    explained_variance = 1.0 - float(residual)
 
     estimates: dict[str, list[np.ndarray]] = {}
     in_batch: dict[str, list[float]] = {}
@@ -86,13 +96,23 @@ def main() -> None:
             estimates.setdefault(name, []).append(gradient)
             in_batch.setdefault(name, []).append(grad_var)
 
-    results: dict[str, Any] = {"args": vars(args), "mean_return_per_step": mean_baselines}
-    print(f"{'setting':32s} {'across-batch variance':>22s} {'train/grad_var (mean)':>22s}")
+    results: dict[str, Any] = {
+        "args": vars(args),
+        "mean_return_per_step": mean_baselines,
+        "critic_explained_variance": explained_variance,
+    }
+    print(f"critic explained variance on fresh episodes: {explained_variance:.3f}")
+    # with gamma = 1 every setting estimates the same gradient: their means should point the same way
+    overall = np.mean([np.mean(gradients, axis=0) for gradients in estimates.values()], axis=0)
+    print(f"{'setting':32s} {'across-batch variance':>22s} {'train/grad_var (mean)':>22s} {'cos(mean, overall mean)':>24s}")
     for name, gradients in estimates.items():
-        across = float(np.stack(gradients).var(axis=0, ddof=1).sum())
+        stacked = np.stack(gradients)
+        across = float(stacked.var(axis=0, ddof=1).sum())
         logged = float(np.mean(in_batch[name]))
-        results[name] = {"across_batch_variance": across, "mean_logged_grad_var": logged}
-        print(f"{name:32s} {across:22.4g} {logged:22.4g}")
+        mean = stacked.mean(axis=0)
+        cosine = float(mean @ overall / (np.linalg.norm(mean) * np.linalg.norm(overall)))
+        results[name] = {"across_batch_variance": across, "mean_logged_grad_var": logged, "cosine_to_overall_mean": cosine}
+        print(f"{name:32s} {across:22.4g} {logged:22.4g} {cosine:24.3f}")
     print(json.dumps(results))
 
 

@@ -1,6 +1,12 @@
 """sb3-course: the textbook RL algorithms, written from scratch on Stable-Baselines3 and run through the rl-zoo3 trainer."""
 
+# importing sb3_course.envs registers GridWorld-v0 with gymnasium
+from sb3_course import envs  # noqa: F401
+from sb3_course.expected_sarsa import ExpectedSARSA
+from sb3_course.fqi import FQI
+from sb3_course.qlearning import QLearning
 from sb3_course.reinforce import REINFORCE
+from sb3_course.sarsa import SARSA
 from sb3_course.version import __version__
 
 
@@ -15,4 +21,4 @@ def register_with_zoo() -> None:
     _register()
 
 
-__all__ = ["REINFORCE", "__version__", "register_with_zoo"]
+__all__ = ["FQI", "REINFORCE", "SARSA", "ExpectedSARSA", "QLearning", "__version__", "register_with_zoo"]

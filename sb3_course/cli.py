@@ -198,6 +198,34 @@ def _plot_from_file(prog: str, argv: list[str]) -> None:
         plot_from_file()
 
 
+def _collect(prog: str, argv: list[str]) -> None:
+    """Record a local Minari dataset with a saved model (any zoo algorithm) or uniform random actions."""
+    parser = argparse.ArgumentParser(prog=prog, description=_collect.__doc__)
+    parser.add_argument("--env", required=True, help="environment ID")
+    policy = parser.add_mutually_exclusive_group(required=True)
+    policy.add_argument("--random", action="store_true", help="uniform random actions")
+    policy.add_argument("--model", help="path of a saved model (.zip) to run greedily")
+    parser.add_argument("--algo", help="algorithm of --model (any name of `sb3-course train --algo`)")
+    parser.add_argument("--n-steps", type=int, required=True, help="number of transitions to record")
+    parser.add_argument("--dataset-id", required=True, help="Minari dataset id, namespace/name-vN (e.g. cartpole/dqn-v0)")
+    parser.add_argument("--epsilon", type=float, default=0.0, help="probability of a random action instead of the model's")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", default="auto")
+    args = parser.parse_args(argv)
+    from rl_zoo3.utils import ALGOS
+
+    from sb3_course.collect import collect_dataset
+
+    model = None
+    if args.model is not None:
+        if args.algo not in ALGOS:
+            parser.error(f"--model needs --algo, one of: {', '.join(sorted(ALGOS))} (got {args.algo!r})")
+        small_buffer: dict[str, Any] = {"buffer_size": 1} if args.algo in OFF_POLICY else {}
+        model = ALGOS[args.algo].load(args.model, device=args.device, **small_buffer)
+    dataset = collect_dataset(args.env, args.dataset_id, args.n_steps, model=model, epsilon=args.epsilon, seed=args.seed)
+    print(f"Recorded {dataset.total_steps} steps in {dataset.total_episodes} episodes as Minari dataset {args.dataset_id!r}")
+
+
 COMMANDS: dict[str, Command] = {
     "train": Command(_train, "train an agent (rl_zoo3.train, our hyperparams/<algo>.yml by default for our algorithms)"),
     "enjoy": Command(_enjoy, "run a trained agent (rl_zoo3.enjoy)"),
@@ -205,6 +233,7 @@ COMMANDS: dict[str, Command] = {
     "plot-train": Command(_plot_train, "plot training curves (rl_zoo3.plots.plot_train, plus -o/--output FILE to save)"),
     "all-plots": Command(_all_plots, "plot evaluation results and print a table (rl_zoo3.plots.all_plots)"),
     "plot-from-file": Command(_plot_from_file, "plot post-processed results (rl_zoo3.plots.plot_from_file)"),
+    "collect": Command(_collect, "record a local Minari dataset with a saved model or random actions (for offline FQI)"),
 }
 
 

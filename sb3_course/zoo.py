@@ -83,6 +83,80 @@ def sample_reinforce_params(trial: "BaseTrial", n_actions: int, n_envs: int, add
     return convert_reinforce_params(sampled_params)
 
 
+def convert_fqi_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
+    """
+    Convert the raw values stored in an optuna trial into FQI constructor kwargs.
+
+    :param sampled_params: the trial's parameters, as sampled by ``sample_fqi_params``
+    :return: keyword arguments for ``FQI``
+    """
+    hyperparams = sampled_params.copy()
+    hyperparams["gamma"] = 1 - hyperparams.pop("one_minus_gamma")
+    net_arch = {"tiny": [64], "small": [64, 64], "medium": [256, 256]}[hyperparams.pop("net_arch")]
+    return {"policy_kwargs": {"net_arch": net_arch}, **hyperparams}
+
+
+def sample_fqi_params(trial: "BaseTrial", n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
+    """
+    Optuna sampler for FQI hyperparameters (same signature as the zoo's samplers): N, K, S and the regression.
+
+    :param trial: the optuna trial
+    :param n_actions: dimension of a continuous action space (0 for discrete), unused
+    :param n_envs: number of parallel envs, unused
+    :param additional_args: extra zoo arguments, unused
+    :return: keyword arguments for ``FQI``
+    """
+    sampled_params: dict[str, Any] = {
+        "train_freq": trial.suggest_categorical("train_freq", [250, 500, 1000, 2000, 5000]),
+        "n_iterations": trial.suggest_categorical("n_iterations", [1, 2, 5, 10, 20]),
+        "gradient_steps": trial.suggest_categorical("gradient_steps", [50, 100, 200, 500]),
+        "batch_size": trial.suggest_categorical("batch_size", [64, 128, 256, 512]),
+        "one_minus_gamma": trial.suggest_float("one_minus_gamma", 0.0001, 0.03, log=True),
+        "learning_rate": trial.suggest_float("learning_rate", 1e-5, 0.01, log=True),
+        "exploration_fraction": trial.suggest_float("exploration_fraction", 0.05, 0.5),
+        "exploration_final_eps": trial.suggest_float("exploration_final_eps", 0.0, 0.2),
+        "double_q": trial.suggest_categorical("double_q", [False, True]),
+        "loss": trial.suggest_categorical("loss", ["huber", "mse"]),
+        "net_arch": trial.suggest_categorical("net_arch", ["tiny", "small", "medium"]),
+    }
+    trial.set_user_attr("gamma", 1 - sampled_params["one_minus_gamma"])
+    return convert_fqi_params(sampled_params)
+
+
+def convert_tabular_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
+    """
+    Convert the raw values stored in an optuna trial into QLearning / SARSA / ExpectedSARSA constructor kwargs.
+
+    :param sampled_params: the trial's parameters, as sampled by ``sample_tabular_params``
+    :return: keyword arguments for the tabular algorithms
+    """
+    hyperparams = sampled_params.copy()
+    hyperparams["gamma"] = 1 - hyperparams.pop("one_minus_gamma")
+    return {"policy_kwargs": {"initial_q": hyperparams.pop("initial_q")}, **hyperparams}
+
+
+def sample_tabular_params(trial: "BaseTrial", n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
+    """
+    Optuna sampler for the tabular TD methods (QLearning, SARSA, ExpectedSARSA), same signature as the zoo's samplers.
+
+    :param trial: the optuna trial
+    :param n_actions: dimension of a continuous action space (0 for discrete), unused
+    :param n_envs: number of parallel envs, unused
+    :param additional_args: extra zoo arguments, unused
+    :return: keyword arguments for the tabular algorithms
+    """
+    sampled_params: dict[str, Any] = {
+        "learning_rate": trial.suggest_float("learning_rate", 0.01, 1.0, log=True),
+        "one_minus_gamma": trial.suggest_float("one_minus_gamma", 0.0001, 0.1, log=True),
+        "exploration_fraction": trial.suggest_float("exploration_fraction", 0.05, 0.8),
+        "exploration_initial_eps": trial.suggest_float("exploration_initial_eps", 0.1, 1.0),
+        "exploration_final_eps": trial.suggest_float("exploration_final_eps", 0.0, 0.2),
+        "initial_q": trial.suggest_categorical("initial_q", [0.0, 1.0]),
+    }
+    trial.set_user_attr("gamma", 1 - sampled_params["one_minus_gamma"])
+    return convert_tabular_params(sampled_params)
+
+
 @dataclass(frozen=True)
 class ZooAlgo:
     """
@@ -110,6 +184,11 @@ class ZooAlgo:
 # The zoo's --algo name of each of our algorithms: one line each
 OUR_ALGOS: dict[str, ZooAlgo] = {
     "reinforce": ZooAlgo("sb3_course.reinforce:REINFORCE", sample_reinforce_params, convert_reinforce_params),
+    "fqi": ZooAlgo("sb3_course.fqi:FQI", sample_fqi_params, convert_fqi_params, off_policy=True),
+    # tabular TD methods: no replay buffer (off-policy Q-learning learns online, one update per step)
+    "qlearning": ZooAlgo("sb3_course.qlearning:QLearning", sample_tabular_params, convert_tabular_params),
+    "sarsa": ZooAlgo("sb3_course.sarsa:SARSA", sample_tabular_params, convert_tabular_params),
+    "expected_sarsa": ZooAlgo("sb3_course.expected_sarsa:ExpectedSARSA", sample_tabular_params, convert_tabular_params),
 }
 
 # Our algorithms with a replay buffer. The zoo's enjoy()/record_video only shrink the buffer of a hard-coded

@@ -35,7 +35,8 @@ def check_spaces(
     subspaces = list(observation_space.spaces.values()) if isinstance(observation_space, spaces.Dict) else []
     flat_types = tuple(space_type for space_type in observation_spaces if space_type is not spaces.Dict)
     if not isinstance(observation_space, observation_spaces) or not all(isinstance(s, flat_types) for s in subspaces):
+        dict_note = " (a Dict of the others, not nested)" if spaces.Dict in observation_spaces else ""
         raise ValueError(
             f"{name} does not support the observation space {observation_space}; supported observation spaces: "
-            f"{_names(observation_spaces)} (a Dict of the others, not nested)"
+            f"{_names(observation_spaces)}{dict_note}"
         )

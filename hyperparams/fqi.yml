@@ -1,0 +1,130 @@
+# Fitted Q-Iteration hyperparameters, in rl-zoo3's format: one entry per gymnasium env id, plus `atari` and `default`.
+# Named for the slides: `train_freq` is N (new transitions per collection round), `n_iterations` K (fitted
+# Q-iterations per round), `gradient_steps` S (regression steps per iteration).
+# Offline: add `-params dataset:"'namespace/name-v0'"` (a local Minari dataset) or a `.pkl` replay buffer path;
+# then one timestep is one gradient step.
+
+# Tuned 2026-12-13 (in-process EvalCallback, greedy 10 episodes every 2.5k steps, seeds 0-4, 25k steps): gamma 0.98
+# reached mean >= 475 at 25k/20k/-/7.5k/5k (4 of 5 seeds) but does not always stay there; gamma 0.99: 3 of 5; K=5 or
+# N=500: 2 of 5; [256, 256] + double Q + lr 5e-4: 0 of 5. See docs/benchmarks.md.
+CartPole-v1:
+  n_timesteps: !!float 2.5e4
+  policy: 'MlpPolicy'
+  learning_rate: !!float 1e-3
+  batch_size: 256
+  buffer_size: 100000
+  train_freq: 1000
+  n_iterations: 10
+  gradient_steps: 100
+  gamma: 0.98
+  exploration_fraction: 0.3
+  exploration_final_eps: 0.05
+  policy_kwargs: "dict(net_arch=[64, 64])"
+
+# Not tuned: first guess (the CartPole-v1 recipe, longer)
+Acrobot-v1:
+  n_timesteps: !!float 1e5
+  policy: 'MlpPolicy'
+  learning_rate: !!float 1e-3
+  batch_size: 256
+  buffer_size: 100000
+  train_freq: 1000
+  n_iterations: 10
+  gradient_steps: 100
+  gamma: 0.99
+  exploration_fraction: 0.2
+  exploration_final_eps: 0.05
+  policy_kwargs: "dict(net_arch=[256, 256])"
+
+# Not tuned: first guess
+MountainCar-v0:
+  n_timesteps: !!float 1.2e5
+  policy: 'MlpPolicy'
+  learning_rate: !!float 1e-3
+  batch_size: 256
+  buffer_size: 120000
+  train_freq: 1000
+  n_iterations: 10
+  gradient_steps: 100
+  gamma: 0.99
+  exploration_fraction: 0.3
+  exploration_final_eps: 0.07
+  policy_kwargs: "dict(net_arch=[256, 256])"
+
+# Not tuned: first guess
+LunarLander-v3:
+  n_timesteps: !!float 2e5
+  policy: 'MlpPolicy'
+  learning_rate: !!float 6.3e-4
+  batch_size: 256
+  buffer_size: 200000
+  train_freq: 2000
+  n_iterations: 10
+  gradient_steps: 200
+  gamma: 0.99
+  exploration_fraction: 0.12
+  exploration_final_eps: 0.1
+  policy_kwargs: "dict(net_arch=[256, 256])"
+
+# First guess, one check (seed 0, 5k steps, K=5, S=200): greedy mean -121 over 3 episodes. Not a benchmark yet.
+Pendulum-v1:
+  n_timesteps: !!float 2e4
+  policy: 'MlpPolicy'
+  learning_rate: !!float 1e-3
+  batch_size: 256
+  buffer_size: 50000
+  train_freq: 1000
+  n_iterations: 5
+  gradient_steps: 200
+  gamma: 0.99
+  exploration_fraction: 0.3
+  exploration_final_eps: 0.05
+  policy_kwargs: "dict(net_arch=[64, 64], cem_iterations=3, cem_population=64, cem_elite_frac=0.1, cem_initial_std=1.0)"
+
+# Not tuned: first guess
+MountainCarContinuous-v0:
+  n_timesteps: !!float 5e4
+  policy: 'MlpPolicy'
+  learning_rate: !!float 1e-3
+  batch_size: 256
+  buffer_size: 50000
+  train_freq: 1000
+  n_iterations: 5
+  gradient_steps: 200
+  gamma: 0.99
+  exploration_fraction: 0.5
+  exploration_final_eps: 0.1
+  policy_kwargs: "dict(net_arch=[64, 64], cem_iterations=3, cem_population=64, cem_elite_frac=0.1, cem_initial_std=1.0)"
+
+# Not tuned: first guess for Atari (the zoo's Atari pipeline: AtariWrapper, 4 stacked frames)
+atari:
+  env_wrapper:
+    - stable_baselines3.common.atari_wrappers.AtariWrapper
+  frame_stack: 4
+  n_timesteps: !!float 1e7
+  policy: 'CnnPolicy'
+  learning_rate: !!float 1e-4
+  batch_size: 32
+  buffer_size: 100000
+  train_freq: 10000
+  n_iterations: 4
+  gradient_steps: 2500
+  gamma: 0.99
+  exploration_fraction: 0.1
+  exploration_final_eps: 0.01
+  target_batch_size: 4096
+
+# Not tuned: first guess for any other env
+default:
+  n_timesteps: !!float 1e5
+  policy: 'MlpPolicy'
+  learning_rate: !!float 1e-3
+  batch_size: 256
+  buffer_size: 100000
+  train_freq: 1000
+  n_iterations: 10
+  gradient_steps: 100
+  gamma: 0.99
+  exploration_fraction: 0.2
+  exploration_final_eps: 0.05
+  policy_kwargs: "dict(net_arch=[64, 64])"

@@ -1,0 +1,58 @@
+"""Record a local Minari dataset by running a policy (a saved SB3 model, or uniform random actions) in an env."""
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.base_class import BaseAlgorithm
+
+
+def collect_dataset(
+    env_id: str,
+    dataset_id: str,
+    n_steps: int,
+    model: BaseAlgorithm | None = None,
+    epsilon: float = 0.0,
+    seed: int = 0,
+    env_kwargs: dict[str, Any] | None = None,
+    algorithm_name: str | None = None,
+) -> Any:
+    """
+    Run ``n_steps`` steps in ``env_id`` and record them with Minari's own ``DataCollector`` as a local dataset
+    (under ``MINARI_DATASETS_PATH``, default ``~/.minari/datasets``).
+
+    :param env_id: gymnasium env id
+    :param dataset_id: Minari dataset id, ``namespace/name-vN`` (e.g. ``cartpole/dqn-v0``)
+    :param n_steps: number of transitions to record (the last, unfinished episode is kept as truncated)
+    :param model: policy to run greedily; ``None``: uniform random actions
+    :param epsilon: probability of a uniform random action instead of the model's
+    :param seed: seed of the env and of the random actions
+    :param env_kwargs: keyword arguments of ``gym.make``
+    :param algorithm_name: stored in the dataset's metadata
+    :return: the ``MinariDataset``
+    """
+    import minari
+    from minari import DataCollector
+
+    if n_steps < 1:
+        raise ValueError(f"Invalid n_steps={n_steps!r}: expected an integer >= 1")
+    if not 0.0 <= epsilon <= 1.0:
+        raise ValueError(f"Invalid epsilon={epsilon!r}: expected a float in [0, 1]")
+    if dataset_id in minari.list_local_datasets():
+        raise ValueError(f"A local Minari dataset {dataset_id!r} already exists: choose another id or delete it")
+    env = DataCollector(gym.make(env_id, **(env_kwargs or {})))
+    env.action_space.seed(seed)
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    for step in range(n_steps):
+        if model is None or rng.random() < epsilon:
+            action = env.action_space.sample()
+        else:
+            action, _ = model.predict(obs, deterministic=True)
+        obs, _, terminated, truncated, _ = env.step(action)
+        if (terminated or truncated) and step < n_steps - 1:
+            obs, _ = env.reset()
+    name = algorithm_name or ("random" if model is None else type(model).__name__)
+    dataset = env.create_dataset(dataset_id=dataset_id, algorithm_name=name, eval_env=env_id)
+    env.close()
+    return dataset

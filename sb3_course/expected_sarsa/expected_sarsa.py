@@ -1,0 +1,111 @@
+"""
+Tabular Expected SARSA (van Seijen, van Hasselt, Whiteson & Wiering, 2009), Sutton & Barto (2nd ed.) section 6.6.
+
+Paper: https://doi.org/10.1109/ADPRL.2009.4927542
+"""
+
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+
+from sb3_course.common.tabular import TabularAlgorithm
+from sb3_course.expected_sarsa.policies import TabularPolicy
+
+SelfExpectedSARSA = TypeVar("SelfExpectedSARSA", bound="ExpectedSARSA")
+
+
+class ExpectedSARSA(TabularAlgorithm):
+    """
+    Tabular Expected SARSA: SARSA's on-policy target with the next action averaged out under the epsilon-greedy
+    policy ``pi`` instead of sampled, which removes the variance of ``a'``:
+
+    ``Q(s, a) <- Q(s, a) + alpha * (r + gamma * (1 - terminated) * sum_a' pi(a'|s') Q(s', a') - Q(s, a))``
+
+    with ``sum_a' pi(a'|s') Q(s', a') = (1 - epsilon) max_a' Q(s', a') + epsilon * mean_a' Q(s', a')``.
+    With epsilon = 0 it is Q-learning.
+
+    The loop, the vectorised update of the ``n_envs`` transitions of a step and the handling of time limits are
+    those of :class:`~sb3_course.common.tabular.TabularAlgorithm`.
+
+    :param policy: The policy model to use (``"TabularPolicy"``)
+    :param env: The environment to learn from (if registered in Gym, can be str)
+    :param learning_rate: Step size ``alpha``, a float or a schedule of the progress remaining (from 1 to 0)
+    :param gamma: Discount factor
+    :param exploration_fraction: Fraction of the training over which epsilon decreases linearly (0: ``epsilon`` is
+        ``exploration_final_eps`` from the start)
+    :param exploration_initial_eps: Initial probability of a random action
+    :param exploration_final_eps: Final probability of a random action
+    :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
+        the reported success rate, mean episode length, and mean reward over
+    :param tensorboard_log: the log location for tensorboard (if None, no logging)
+    :param policy_kwargs: additional arguments to be passed to the policy on creation (``initial_q``)
+    :param verbose: Verbosity level: 0 for no output, 1 for info messages, 2 for debug messages
+    :param seed: Seed for the pseudo random generators
+    :param device: Ignored: the table lives on the CPU (see :class:`~sb3_course.common.tabular.TabularAlgorithm`)
+    :param _init_setup_model: Whether or not to build the network at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"TabularPolicy": TabularPolicy}
+
+    def __init__(
+        self,
+        policy: str | type[TabularPolicy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 0.1,
+        gamma: float = 0.99,
+        exploration_fraction: float = 0.1,
+        exploration_initial_eps: float = 1.0,
+        exploration_final_eps: float = 0.05,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "cpu",
+        _init_setup_model: bool = True,
+    ):
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            gamma=gamma,
+            exploration_fraction=exploration_fraction,
+            exploration_initial_eps=exploration_initial_eps,
+            exploration_final_eps=exploration_final_eps,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=_init_setup_model,
+        )
+
+    def _behaviour_actions(self, states: np.ndarray) -> np.ndarray:
+        return self._step_epsilon_greedy(states)
+
+    def _bootstrap_values(self, next_states: np.ndarray) -> np.ndarray:
+        q_next = self._q[next_states]
+        # expectation of Q(s', a') under the epsilon-greedy policy of this step
+        return (1.0 - self.exploration_rate) * q_next.max(axis=1) + self.exploration_rate * q_next.mean(axis=1)
+
+    def learn(
+        self: SelfExpectedSARSA,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int | None = 100,
+        tb_log_name: str = "ExpectedSARSA",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfExpectedSARSA:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )

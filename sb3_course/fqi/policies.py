@@ -1,0 +1,241 @@
+"""
+Q-function regressors of Fitted Q-Iteration. The policy holds the current iterate ``q_net`` and the frozen previous
+iterate ``q_net_target``.
+
+* Discrete actions: SB3's DQN policies (a Q-network with one output per action), plus the two operations FQI needs.
+* Box actions: a critic ``Q(s, a)`` (SB3's ``ContinuousCritic``), maximised over actions by the cross-entropy method.
+"""
+
+from typing import Any
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
+from stable_baselines3.common.preprocessing import get_action_dim
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, FlattenExtractor, NatureCNN
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from stable_baselines3.dqn.policies import DQNPolicy
+from torch import nn
+
+from sb3_course.common.cem import cem_maximize
+
+
+class FQIPolicy(DQNPolicy):
+    """
+    FQI policy for ``Discrete`` actions: SB3's ``DQNPolicy`` (see it for the parameters) with FQI's two operations.
+    """
+
+    def q_value(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
+        """
+        :param obs: Observations
+        :param actions: Actions taken in them, shape (batch, 1)
+        :return: ``Q_phi(s, a)`` of the current iterate, shape (batch,)
+        """
+        return self.q_net(obs).gather(1, actions.long().reshape(-1, 1)).flatten()
+
+    def max_q(self, obs: PyTorchObs, double_q: bool) -> th.Tensor:
+        """
+        :param obs: Next observations ``s'``
+        :param double_q: Evaluate the current iterate's greedy action with the frozen previous iterate
+        :return: ``max_a' Q(s', a')``, shape (batch,)
+        """
+        q_values = self.q_net(obs)
+        if not double_q:
+            return q_values.max(dim=1).values
+        greedy = q_values.argmax(dim=1, keepdim=True)
+        return self.q_net_target(obs).gather(1, greedy).flatten()
+
+    def q_values(self, obs: PyTorchObs) -> th.Tensor:
+        """
+        :return: ``Q_phi(s, .)`` for every action, shape (batch, n_actions)
+        """
+        return self.q_net(obs)
+
+
+class CnnPolicy(FQIPolicy):
+    """FQI policy for image observations (``NatureCNN``); see ``DQNPolicy`` for the parameters."""
+
+    def __init__(self, observation_space: spaces.Space, action_space: spaces.Discrete, lr_schedule: Schedule, **kwargs: Any):
+        kwargs.setdefault("features_extractor_class", NatureCNN)
+        super().__init__(observation_space, action_space, lr_schedule, **kwargs)
+
+
+class MultiInputPolicy(FQIPolicy):
+    """FQI policy for ``Dict`` observations (``CombinedExtractor``); see ``DQNPolicy`` for the parameters."""
+
+    def __init__(self, observation_space: spaces.Space, action_space: spaces.Discrete, lr_schedule: Schedule, **kwargs: Any):
+        kwargs.setdefault("features_extractor_class", CombinedExtractor)
+        super().__init__(observation_space, action_space, lr_schedule, **kwargs)
+
+
+class CEMQPolicy(BasePolicy):
+    """
+    FQI policy for ``Box`` actions: a critic ``Q_phi(s, a)`` on actions scaled to ``[-1, 1]``, whose argmax over
+    actions (for acting and for the targets) is searched by the cross-entropy method, batched over states.
+
+    :param observation_space: Observation space
+    :param action_space: Action space (``Box``)
+    :param lr_schedule: Learning rate schedule (``lr_schedule(1)`` is the initial value)
+    :param net_arch: Hidden layers of the critic
+    :param activation_fn: Activation function
+    :param cem_iterations: CEM iterations per argmax
+    :param cem_population: Actions sampled per state and CEM iteration
+    :param cem_elite_frac: Fraction of the population kept as elites
+    :param cem_initial_std: Standard deviation of the first CEM distribution (in the scaled action space; 1.0 reaches
+        the bounds, where bang-bang optima of torque-limited tasks lie)
+    :param features_extractor_class: Features extractor
+    :param features_extractor_kwargs: Keyword arguments of the features extractor
+    :param normalize_images: Divide image observations by 255
+    :param optimizer_class: Optimizer
+    :param optimizer_kwargs: Keyword arguments of the optimizer
+    """
+
+    q_net: ContinuousCritic
+    q_net_target: ContinuousCritic
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: list[int] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        cem_iterations: int = 3,
+        cem_population: int = 64,
+        cem_elite_frac: float = 0.1,
+        cem_initial_std: float = 1.0,
+        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ):
+        super().__init__(
+            observation_space,
+            action_space,
+            features_extractor_class,
+            features_extractor_kwargs,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            normalize_images=normalize_images,
+            squash_output=True,  # actions live in [-1, 1]; predict() unscales them to the env's bounds
+        )
+        for name, value, valid in [
+            ("cem_iterations", cem_iterations, cem_iterations >= 1),
+            ("cem_population", cem_population, cem_population >= 2),
+            ("cem_elite_frac", cem_elite_frac, 0.0 < cem_elite_frac <= 1.0),
+            ("cem_initial_std", cem_initial_std, cem_initial_std > 0.0),
+        ]:
+            if not valid:
+                raise ValueError(
+                    f"Invalid {name}={value!r}: expected iterations >= 1, population >= 2, 0 < frac <= 1, std > 0"
+                )
+        self.net_arch = [256, 256] if net_arch is None else net_arch
+        self.activation_fn = activation_fn
+        self.cem_kwargs = dict(
+            iterations=cem_iterations, population=cem_population, elite_frac=cem_elite_frac, initial_std=cem_initial_std
+        )
+        self.action_dim = get_action_dim(action_space)
+        self.q_net = self.make_q_net()
+        self.q_net_target = self.make_q_net()
+        self.q_net_target.load_state_dict(self.q_net.state_dict())
+        self.q_net_target.set_training_mode(False)
+        self.optimizer = self.optimizer_class(self.q_net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
+
+    def make_q_net(self) -> ContinuousCritic:
+        features_extractor = self.make_features_extractor()
+        return ContinuousCritic(
+            self.observation_space,
+            self.action_space,  # type: ignore[arg-type]
+            net_arch=self.net_arch,
+            features_extractor=features_extractor,
+            features_dim=features_extractor.features_dim,
+            activation_fn=self.activation_fn,
+            normalize_images=self.normalize_images,
+            n_critics=1,
+            share_features_extractor=False,  # the critic's loss trains its features extractor
+        ).to(self.device)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            dict(
+                net_arch=self.net_arch,
+                activation_fn=self.activation_fn,
+                cem_iterations=self.cem_kwargs["iterations"],
+                cem_population=self.cem_kwargs["population"],
+                cem_elite_frac=self.cem_kwargs["elite_frac"],
+                cem_initial_std=self.cem_kwargs["initial_std"],
+                lr_schedule=self._dummy_schedule,
+                features_extractor_class=self.features_extractor_class,
+                features_extractor_kwargs=self.features_extractor_kwargs,
+                optimizer_class=self.optimizer_class,
+                optimizer_kwargs=self.optimizer_kwargs,
+            )
+        )
+        return data
+
+    def q_value(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
+        """
+        :param obs: Observations
+        :param actions: Scaled actions in ``[-1, 1]``, shape (batch, action_dim)
+        :return: ``Q_phi(s, a)`` of the current iterate, shape (batch,)
+        """
+        # forward(), not q1_forward(): the latter computes the features without gradient
+        return self.q_net(obs, actions.float())[0].flatten()
+
+    def cem_argmax(self, obs: PyTorchObs, q_net: ContinuousCritic) -> tuple[th.Tensor, th.Tensor]:
+        """
+        :param obs: A batch of observations
+        :param q_net: The critic to maximise
+        :return: CEM's ``argmax_a Q(s, a)`` (scaled actions) and ``max_a Q(s, a)`` for every observation
+        """
+        features = q_net.extract_features(obs, q_net.features_extractor)
+        batch_size = features.shape[0]
+
+        def q_function(state_index: th.Tensor, actions: th.Tensor) -> th.Tensor:
+            return q_net.q_networks[0](th.cat([features[state_index], actions], dim=1)).flatten()
+
+        return cem_maximize(q_function, batch_size, self.action_dim, features.device, **self.cem_kwargs)  # type: ignore[arg-type]
+
+    def max_q(self, obs: PyTorchObs, double_q: bool) -> th.Tensor:
+        """
+        :param obs: Next observations ``s'``
+        :param double_q: Evaluate the current iterate's CEM argmax with the frozen previous iterate
+        :return: ``max_a' Q(s', a')`` as found by CEM, shape (batch,)
+        """
+        actions, values = self.cem_argmax(obs, self.q_net)
+        if not double_q:
+            return values
+        return self.q_net_target.q1_forward(obs, actions).flatten()  # type: ignore[arg-type]
+
+    def forward(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
+        return self._predict(obs, deterministic=deterministic)
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
+        return self.cem_argmax(observation, self.q_net)[0]
+
+
+class ContinuousCnnPolicy(CEMQPolicy):
+    """CEM policy for image observations (``NatureCNN``); see :class:`CEMQPolicy` for the parameters."""
+
+    def __init__(self, observation_space: spaces.Space, action_space: spaces.Box, lr_schedule: Schedule, **kwargs: Any):
+        kwargs.setdefault("features_extractor_class", NatureCNN)
+        super().__init__(observation_space, action_space, lr_schedule, **kwargs)
+
+
+class ContinuousMultiInputPolicy(CEMQPolicy):
+    """CEM policy for ``Dict`` observations (``CombinedExtractor``); see :class:`CEMQPolicy` for the parameters."""
+
+    def __init__(self, observation_space: spaces.Space, action_space: spaces.Box, lr_schedule: Schedule, **kwargs: Any):
+        kwargs.setdefault("features_extractor_class", CombinedExtractor)
+        super().__init__(observation_space, action_space, lr_schedule, **kwargs)
+
+
+MlpPolicy = FQIPolicy
+# the same alias names pick the continuous counterpart when the action space is a Box
+CONTINUOUS_POLICIES: dict[type[BasePolicy], type[BasePolicy]] = {
+    FQIPolicy: CEMQPolicy,
+    CnnPolicy: ContinuousCnnPolicy,
+    MultiInputPolicy: ContinuousMultiInputPolicy,
+}

@@ -1,0 +1,455 @@
+"""
+FQI's frozen targets against values worked out by hand: a hand-made dataset (terminal and truncated transitions),
+linear Q-functions with known weights, double Q-learning on and off, frozen targets within an iteration, the previous
+iterate kept as ``q_net_target``, re-initialisation, and the train / eval mode of each pass.
+"""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.preprocessing import get_flattened_obs_dim
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import nn
+
+from sb3_course import FQI
+
+GAMMA = 0.9
+OBS_SPACE = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+DISCRETE = spaces.Discrete(3)
+# asymmetric bounds: the buffer holds actions scaled to [-1, 1]
+BOX = spaces.Box(low=np.array([0.0, -2.0], dtype=np.float32), high=np.array([4.0, 2.0], dtype=np.float32))
+
+# (s, a, r, s', done, timeout): a transition inside an episode, a termination, truncations (which bootstrap),
+# and done with timeout=False although the episode also hit its limit (terminated and truncated: terminal)
+ROWS = [
+    ((0.1, 0.2), 0, 1.0, (0.3, -0.4), False, False),
+    ((0.3, -0.4), 2, 0.5, (-0.5, 0.6), True, False),
+    ((0.7, 0.1), 1, -1.0, (0.2, 0.9), True, True),
+    ((-0.2, -0.8), 0, 2.0, (0.9, -0.9), False, False),
+    ((0.4, 0.4), 1, 0.0, (-0.6, -0.1), True, True),
+    ((-0.9, 0.5), 2, 0.25, (0.5, 0.5), True, False),
+]
+TERMINATED = np.array([0, 1, 0, 0, 0, 1], dtype=np.float32)
+# the scaled Box action stored for each row (in [-1, 1]^2)
+BOX_ACTIONS = [(-1.0, 0.5), (0.2, -0.3), (1.0, 1.0), (-0.5, 0.0), (0.0, -1.0), (0.7, 0.9)]
+
+W = np.array([[1.0, -2.0], [0.5, 3.0], [-1.5, 0.25]], dtype=np.float32)
+B = np.array([0.1, -0.2, 0.3], dtype=np.float32)
+W_TARGET = np.array([[-2.0, 1.0], [0.0, -1.0], [4.0, 2.0]], dtype=np.float32)
+B_TARGET = np.array([1.0, 0.0, -1.0], dtype=np.float32)
+# continuous critic Q(s, a) = w_s . s + w_a . a + b on scaled actions
+WC = np.array([0.5, -1.0, 2.0, -3.0], dtype=np.float32)
+BC = np.float32(0.4)
+WC_TARGET = np.array([1.0, 1.0, -1.0, 0.5], dtype=np.float32)
+BC_TARGET = np.float32(-0.3)
+
+
+class NeverStepped(gym.Env):
+    """Holds the spaces of a dataset; an offline algorithm may reset it but never step it."""
+
+    def __init__(self, observation_space: spaces.Space, action_space: spaces.Space):
+        self.observation_space = observation_space
+        self.action_space = action_space
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(self.observation_space.shape, dtype=self.observation_space.dtype), {}
+
+    def step(self, action):
+        raise AssertionError("offline FQI stepped the env")
+
+
+def hand_made_buffer(action_space: spaces.Space, n_envs: int = 1) -> ReplayBuffer:
+    """The ROWS, added as SB3's off-policy algorithms add them (Box actions already scaled)."""
+    # (buffer_size counts transitions over all envs)
+    buffer = ReplayBuffer(len(ROWS), OBS_SPACE, action_space, device="cpu", n_envs=n_envs)
+    for start in range(0, len(ROWS), n_envs):
+        rows = list(range(start, start + n_envs))
+        obs = np.array([ROWS[i][0] for i in rows], dtype=np.float32)
+        next_obs = np.array([ROWS[i][3] for i in rows], dtype=np.float32)
+        if isinstance(action_space, spaces.Discrete):
+            actions = np.array([[ROWS[i][1]] for i in rows])
+        else:
+            actions = np.array([BOX_ACTIONS[i] for i in rows], dtype=np.float32)
+        rewards = np.array([ROWS[i][2] for i in rows], dtype=np.float32)
+        dones = np.array([ROWS[i][4] for i in rows])
+        infos = [{"TimeLimit.truncated": ROWS[i][5]} for i in rows]
+        buffer.add(obs, next_obs, actions, rewards, dones, infos)
+    assert buffer.full
+    return buffer
+
+
+def make_model(action_space: spaces.Space, n_envs: int = 1, **kwargs) -> FQI:
+    params = dict(
+        dataset=hand_made_buffer(action_space, n_envs),
+        gamma=GAMMA,
+        n_iterations=1,
+        gradient_steps=3,
+        batch_size=4,
+        learning_rate=1e-2,
+        # linear Q-functions (no hidden layer), whose weights are set by hand
+        policy_kwargs=dict(net_arch=[]),
+        device="cpu",
+        seed=0,
+    )
+    if isinstance(action_space, spaces.Box):
+        # wide first CEM distribution: the corners, where a linear Q is maximal, are sampled (clipped) every time
+        params["policy_kwargs"] = dict(net_arch=[], cem_initial_std=3.0, cem_population=64)
+    params.update(kwargs)
+    return FQI("MlpPolicy", NeverStepped(OBS_SPACE, action_space), **params)
+
+
+def linear_layer(q_net: nn.Module) -> nn.Linear:
+    layer = q_net.q_networks[0][0] if hasattr(q_net, "q_networks") else q_net.q_net[0]
+    assert isinstance(layer, nn.Linear)
+    return layer
+
+
+def set_linear(q_net: nn.Module, weight: np.ndarray, bias: np.ndarray) -> None:
+    layer = linear_layer(q_net)
+    with th.no_grad():
+        layer.weight.copy_(th.as_tensor(weight).reshape(layer.weight.shape))
+        layer.bias.copy_(th.as_tensor(bias).reshape(layer.bias.shape))
+
+
+def next_obs() -> np.ndarray:
+    return np.array([row[3] for row in ROWS], dtype=np.float32)
+
+
+def rewards() -> np.ndarray:
+    return np.array([row[2] for row in ROWS], dtype=np.float32)
+
+
+def discrete_expected(double_q: bool) -> np.ndarray:
+    q_next = next_obs() @ W.T + B
+    if double_q:
+        greedy = q_next.argmax(axis=1)
+        bootstrap = (next_obs() @ W_TARGET.T + B_TARGET)[np.arange(len(ROWS)), greedy]
+    else:
+        bootstrap = q_next.max(axis=1)
+    return rewards() + GAMMA * (1.0 - TERMINATED) * bootstrap
+
+
+def box_expected(double_q: bool) -> np.ndarray:
+    # a linear Q is maximal over [-1, 1]^2 at the corner sign(w_a)
+    corner = np.sign(WC[2:])
+    if double_q:
+        bootstrap = next_obs() @ WC_TARGET[:2] + corner @ WC_TARGET[2:] + BC_TARGET
+    else:
+        bootstrap = next_obs() @ WC[:2] + np.abs(WC[2:]).sum() + BC
+    return rewards() + GAMMA * (1.0 - TERMINATED) * bootstrap
+
+
+def set_known_weights(model: FQI) -> None:
+    if isinstance(model.action_space, spaces.Discrete):
+        set_linear(model.policy.q_net, W, B)
+        set_linear(model.policy.q_net_target, W_TARGET, B_TARGET)
+    else:
+        set_linear(model.policy.q_net, WC, BC)
+        set_linear(model.policy.q_net_target, WC_TARGET, BC_TARGET)
+
+
+def test_transitions_mask_termination_not_truncation():
+    model = make_model(DISCRETE)
+    data = model.transitions()
+    assert len(data) == len(ROWS)
+    np.testing.assert_array_equal(data.terminated, TERMINATED)
+    np.testing.assert_array_equal(data.rewards, rewards())
+    np.testing.assert_array_equal(data.next_observations, next_obs())
+    np.testing.assert_array_equal(data.actions.ravel(), [row[1] for row in ROWS])
+
+
+@pytest.mark.parametrize("double_q", [False, True])
+@pytest.mark.parametrize("kind", ["discrete", "box"])
+def test_targets_by_hand(kind, double_q):
+    """y = r + gamma (1 - terminated) max_a' Q(s', a'); double Q: the target net at the argmax of q_net."""
+    action_space = DISCRETE if kind == "discrete" else BOX
+    model = make_model(action_space, double_q=double_q)
+    set_known_weights(model)
+    targets = model.compute_targets(model.transitions())
+    assert isinstance(targets, th.Tensor) and targets.shape == (len(ROWS),)
+    expected = discrete_expected(double_q) if kind == "discrete" else box_expected(double_q)
+    np.testing.assert_allclose(targets.numpy(), expected, rtol=1e-5, atol=1e-5)
+    # the check can fail: the two estimators differ on this data, and truncation is not termination
+    other = discrete_expected(not double_q) if kind == "discrete" else box_expected(not double_q)
+    assert not np.allclose(targets.numpy(), other, atol=1e-3)
+    treated_as_terminal = rewards()[2]
+    assert abs(targets[2].item() - treated_as_terminal) > 0.1
+
+
+@pytest.mark.parametrize("kind", ["discrete", "box"])
+def test_targets_in_chunks_and_vectorized_buffer(kind):
+    """A 2-env buffer flattens consistently; a target pass in chunks of 1 to 2 states gives the same targets."""
+    action_space = DISCRETE if kind == "discrete" else BOX
+    expected = discrete_expected(False) if kind == "discrete" else box_expected(False)
+    chunked = dict(target_batch_size=2 * 64) if kind == "box" else dict(target_batch_size=1)
+    for n_envs, extra in [(2, {}), (1, chunked), (2, chunked)]:
+        model = make_model(action_space, n_envs=n_envs, **extra)
+        set_known_weights(model)
+        data = model.transitions()
+        # the (step, env) rows of the buffer, flattened in the order they were added
+        np.testing.assert_array_equal(data.next_observations, next_obs())
+        np.testing.assert_array_equal(data.terminated, TERMINATED)
+        np.testing.assert_allclose(model.compute_targets(data).numpy(), expected, rtol=1e-5, atol=1e-5)
+
+
+def test_q_value_of_stored_actions():
+    """The regression's Q_phi(s_i, a_i): the chosen output (discrete) or the critic at the scaled action (Box)."""
+    obs = th.as_tensor(np.array([row[0] for row in ROWS], dtype=np.float32))
+    model = make_model(DISCRETE)
+    set_known_weights(model)
+    actions = th.as_tensor([[row[1]] for row in ROWS])
+    expected = (obs.numpy() @ W.T + B)[np.arange(len(ROWS)), actions.numpy().ravel()]
+    with th.no_grad():
+        np.testing.assert_allclose(model.policy.q_value(obs, actions).numpy(), expected, rtol=1e-6)
+    model = make_model(BOX)
+    set_known_weights(model)
+    scaled = th.as_tensor(np.array(BOX_ACTIONS, dtype=np.float32))
+    with th.no_grad():
+        values = model.policy.q_value(obs, scaled).numpy()
+    np.testing.assert_allclose(values, obs.numpy() @ WC[:2] + scaled.numpy() @ WC[2:] + BC, rtol=1e-5, atol=1e-6)
+
+
+class Spy:
+    """Wraps FQI methods on one instance: records every regression step's targets and the nets at that moment."""
+
+    def __init__(self, model: FQI):
+        self.model = model
+        self.targets: list[th.Tensor] = []
+        self.target_ids: list[int] = []
+        self.q_net_at_step: list[dict[str, th.Tensor]] = []
+        self.q_net_target_at_step: list[dict[str, th.Tensor]] = []
+        self.optimizer_state_sizes: list[int] = []
+        self.compute_calls = 0
+        regression_step, compute_targets = model._regression_step, model.compute_targets
+
+        def spy_regression_step(data, targets, indices):
+            self.targets.append(targets.clone())
+            self.target_ids.append(id(targets))
+            self.q_net_at_step.append(state(model.policy.q_net))
+            self.q_net_target_at_step.append(state(model.policy.q_net_target))
+            self.optimizer_state_sizes.append(len(model.policy.optimizer.state))
+            return regression_step(data, targets, indices)
+
+        def spy_compute_targets(data):
+            self.compute_calls += 1
+            return compute_targets(data)
+
+        model._regression_step = spy_regression_step  # type: ignore[method-assign]
+        model.compute_targets = spy_compute_targets  # type: ignore[method-assign]
+
+
+def state(module: nn.Module) -> dict[str, th.Tensor]:
+    return {name: tensor.detach().clone() for name, tensor in module.state_dict().items()}
+
+
+def same_state(a: dict[str, th.Tensor], b: dict[str, th.Tensor]) -> bool:
+    return set(a) == set(b) and all(th.equal(a[name], b[name]) for name in a)
+
+
+@pytest.mark.parametrize("kind", ["discrete", "box"])
+def test_targets_frozen_during_an_iteration(kind):
+    """Targets are computed once per iteration; the S steps regress on the very same values while q_net moves."""
+    action_space = DISCRETE if kind == "discrete" else BOX
+    model = make_model(action_space, gradient_steps=5, learning_rate=0.1)
+    spy = Spy(model)
+    model.learn(3 * 5)  # offline: 3 iterations of 5 gradient steps
+    assert spy.compute_calls == 3
+    assert len(spy.targets) == 15
+    for iteration in range(3):
+        steps = range(5 * iteration, 5 * iteration + 5)
+        assert len({spy.target_ids[step] for step in steps}) == 1
+        for step in steps:
+            assert th.equal(spy.targets[step], spy.targets[5 * iteration])
+        # q_net moved during the steps, the targets did not
+        assert not same_state(spy.q_net_at_step[steps[0]], spy.q_net_at_step[steps[-1]])
+    # and they change from one iteration to the next (the new iterate is used)
+    assert not th.allclose(spy.targets[0], spy.targets[5])
+    assert not th.allclose(spy.targets[5], spy.targets[10])
+
+
+def test_targets_use_the_previous_iterate():
+    """During iteration k, q_net_target is the iterate at the end of k - 1 and the targets are its own (max over it)."""
+    model = make_model(DISCRETE, gradient_steps=4, learning_rate=0.1)
+    set_known_weights(model)
+    spy = Spy(model)
+    before = state(model.policy.q_net)
+    model.learn(4 * 3)
+    data = model.transitions()
+    terminated = th.as_tensor(data.terminated)
+    for step, targets in enumerate(spy.targets):
+        previous = spy.q_net_target_at_step[step]
+        # q_net_target is frozen within an iteration
+        assert same_state(previous, spy.q_net_target_at_step[4 * (step // 4)])
+        layer = nn.Linear(2, 3)
+        layer.load_state_dict({"weight": previous["q_net.0.weight"], "bias": previous["q_net.0.bias"]})
+        with th.no_grad():
+            bootstrap = layer(th.as_tensor(data.next_observations)).max(dim=1).values
+        expected = th.as_tensor(data.rewards) + GAMMA * (1 - terminated) * bootstrap
+        th.testing.assert_close(targets, expected, rtol=1e-5, atol=1e-5)
+    # the first iteration's previous iterate is the initial q_net (not the hand-set W_TARGET)
+    assert same_state(spy.q_net_target_at_step[0], before)
+    # and each iteration starts from the end of the previous one
+    for iteration in (1, 2):
+        assert same_state(spy.q_net_target_at_step[4 * iteration], spy.q_net_at_step[4 * iteration])
+
+
+@pytest.mark.parametrize("kind", ["discrete", "box"])
+def test_q_net_target_is_the_pre_iteration_q_net(kind):
+    action_space = DISCRETE if kind == "discrete" else BOX
+    model = make_model(action_space, gradient_steps=4, learning_rate=0.1)
+    set_known_weights(model)  # q_net and q_net_target differ before the iteration
+    before = state(model.policy.q_net)
+    model.learn(4)  # one iteration
+    assert same_state(state(model.policy.q_net_target), before)
+    assert not same_state(state(model.policy.q_net), before)
+    assert model._n_iterations == 1
+
+
+@pytest.mark.parametrize("kind", ["discrete", "box"])
+@pytest.mark.parametrize("reset_each_iteration", [False, True])
+def test_reset_each_iteration(kind, reset_each_iteration):
+    """With reset_each_iteration the fit starts from fresh weights and a fresh optimizer; otherwise from the iterate."""
+    action_space = DISCRETE if kind == "discrete" else BOX
+    model = make_model(action_space, gradient_steps=3, reset_each_iteration=reset_each_iteration, learning_rate=0.1)
+    spy = Spy(model)
+    model.learn(3 * 3)
+    for iteration in range(3):
+        first = 3 * iteration
+        starts_from_previous = same_state(spy.q_net_at_step[first], spy.q_net_target_at_step[first])
+        assert starts_from_previous != reset_each_iteration
+        if iteration > 0:
+            assert (spy.optimizer_state_sizes[first] == 0) == reset_each_iteration
+    if reset_each_iteration:
+        # every re-initialisation is a new draw
+        assert not same_state(spy.q_net_at_step[0], spy.q_net_at_step[3])
+    # the targets are still those of the previous (fitted) iterate, not of the fresh weights
+    assert not th.allclose(spy.targets[3], spy.targets[6])
+
+
+@pytest.mark.parametrize("double_q", [False, True])
+def test_truncation_bootstraps_infinite_horizon(double_q):
+    """
+    An env that never terminates, reward 1, cut by TimeLimit every 5 steps: Q must reach 1 / (1 - gamma) = 2 for
+    gamma = 0.5, within 0.01 (treating the cuts as terminal would give 1 / (1 - 0.5 * 0.8) = 1.67).
+    """
+
+    class Forever(gym.Env):
+        observation_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        action_space = spaces.Discrete(2)
+
+        def reset(self, *, seed=None, options=None):
+            super().reset(seed=seed)
+            return np.zeros(1, dtype=np.float32), {}
+
+        def step(self, action):
+            return np.zeros(1, dtype=np.float32), 1.0, False, False, {}
+
+    model = FQI(
+        "MlpPolicy",
+        gym.wrappers.TimeLimit(Forever(), max_episode_steps=5),
+        gamma=0.5,
+        learning_rate=0.05,
+        train_freq=50,
+        n_iterations=10,
+        gradient_steps=20,
+        batch_size=32,
+        double_q=double_q,
+        buffer_size=100,
+        policy_kwargs=dict(net_arch=[]),
+        device="cpu",
+        seed=0,
+    )
+    model.learn(100)
+    buffer = model.replay_buffer
+    assert buffer.timeouts[: buffer.size()].sum() == 20 and buffer.dones[: buffer.size()].sum() == 20
+    np.testing.assert_allclose(model.q_values(np.zeros((1, 1), dtype=np.float32)), [[2.0, 2.0]], atol=0.01)
+    assert model.logger.name_to_value["train/target_mean"] == pytest.approx(2.0, abs=0.01)
+
+
+class FlattenBatchNormDropoutExtractor(BaseFeaturesExtractor):
+    """SB3's test extractor (flatten, batch norm, dropout) that records (training, grad enabled, batch size) per call."""
+
+    def __init__(self, observation_space: spaces.Space):
+        super().__init__(observation_space, get_flattened_obs_dim(observation_space))
+        self.flatten = nn.Flatten()
+        self.batch_norm = nn.BatchNorm1d(self._features_dim)
+        self.dropout = nn.Dropout(0.5)
+        self.calls: list[tuple[bool, bool, int]] = []
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        self.calls.append((self.training, th.is_grad_enabled(), len(observations)))
+        return self.dropout(self.batch_norm(self.flatten(observations)))
+
+
+def batch_norm_model(kind: str, **kwargs) -> FQI:
+    action_space = DISCRETE if kind == "discrete" else BOX
+    policy_kwargs: dict = dict(net_arch=[8], features_extractor_class=FlattenBatchNormDropoutExtractor)
+    if kind == "box":
+        policy_kwargs.update(cem_population=8, cem_iterations=2)
+    return make_model(action_space, policy_kwargs=policy_kwargs, **kwargs)
+
+
+@pytest.mark.parametrize("kind", ["discrete", "box"])
+@pytest.mark.parametrize("double_q", [False, True])
+def test_train_eval_modes(kind, double_q):
+    """Targets (and predict) in eval mode without gradients; the regression in train mode with gradients."""
+    model = batch_norm_model(kind, gradient_steps=3, double_q=double_q, target_batch_size=64 * 3)
+    extractor = model.policy.q_net.features_extractor
+    target_extractor = model.policy.q_net_target.features_extractor
+    assert extractor is not target_extractor
+    model.learn(6)
+    # minibatches of batch_size=4 for the regression, the 6 next observations at once for the targets
+    regression = [call for call in extractor.calls if call[2] == 4]
+    evaluation = [call for call in extractor.calls if call[2] == len(ROWS)]
+    assert len(regression) + len(evaluation) == len(extractor.calls)
+    assert len(regression) == 6 and all(training for training, _, _ in regression)
+    assert len(evaluation) == 2 and not any(training or grad for training, grad, _ in evaluation)
+    target_calls = target_extractor.calls
+    assert bool(target_calls) == double_q
+    assert not any(training or grad for training, grad, _ in target_calls)
+    # predict: eval mode, identical outputs for identical inputs (no dropout), batch norm statistics kept
+    extractor.calls.clear()
+    running_mean = extractor.batch_norm.running_mean.clone()
+    model.policy.set_training_mode(True)
+    obs = np.repeat(np.array([[0.3, -0.2]], dtype=np.float32), 8, axis=0)
+    if kind == "discrete":
+        actions, _ = model.predict(obs, deterministic=True)
+        assert (actions == actions[0]).all()
+        q_values = model.q_values(obs)
+        np.testing.assert_allclose(q_values, np.repeat(q_values[:1], 8, axis=0), rtol=1e-6)
+    else:
+        model.predict(obs, deterministic=True)
+    assert extractor.calls and not any(training or grad for training, grad, _ in extractor.calls)
+    assert th.equal(running_mean, extractor.batch_norm.running_mean)
+
+
+@pytest.mark.parametrize("kind", ["discrete", "box"])
+def test_regression_trains_the_features_extractor(kind):
+    """
+    The regression's loss reaches the features extractor (with gradients) and trains it, for Box actions too:
+    CEMQPolicy builds its critic with share_features_extractor=False so that "the critic's loss trains its features
+    extractor" (a NatureCNN for image observations).
+    """
+    model = batch_norm_model(kind, gradient_steps=3, learning_rate=0.1)
+    extractor = model.policy.q_net.features_extractor
+    weight = extractor.batch_norm.weight.detach().clone()
+    model.learn(3)
+    regression = [call for call in extractor.calls if call[0]]
+    assert len(regression) == 3
+    assert all(grad for _, grad, _ in regression), "the regression ran the features extractor without gradients"
+    assert not th.equal(weight, extractor.batch_norm.weight), "the features extractor was not trained"
+
+
+@pytest.mark.parametrize("kind", ["discrete", "box"])
+def test_batch_norm_statistics_move_in_regression_only(kind):
+    model = batch_norm_model(kind, gradient_steps=3)
+    extractor = model.policy.q_net.features_extractor
+    before = extractor.batch_norm.running_mean.clone()
+    model.compute_targets(model.transitions())
+    assert th.equal(before, extractor.batch_norm.running_mean)
+    model.learn(3)
+    assert not th.allclose(before, extractor.batch_norm.running_mean)
