@@ -3,14 +3,18 @@ Throughput of the tabular methods against their env: QLearning / SARSA / Expecte
 with 8 envs, and the same ``DummyVecEnv`` (``make_vec_env``, Monitor included) driven by random actions, measured
 in the same run.
 
-    python benchmarks/tabular_throughput.py --timesteps 200000 --repeats 5
+    python benchmarks/tabular_throughput.py --timesteps 200000 --chunk 16000 --repeats 3
 
-The random-action baseline draws all its actions before the clock starts: it measures ``env.step`` alone, the
-upper bound of any algorithm on this env. steps/s = environment steps / wall-clock seconds of ``learn()`` (what SB3
-logs as ``time/fps``). The runs alternate random, qlearning, sarsa, expected_sarsa, random, ... so that machine noise
-hits all alike; the ratio (algorithm / random) is taken per repeat (against the random run of the same repeat) and
-of the medians, for wall-clock time and for the CPU time of the process (less sensitive to other jobs on a shared
-machine). The issue's target: ratio >= 0.8 (the algorithm's own overhead at most a quarter of the env's time).
+The random-action baseline draws its actions before the clock starts: it measures ``env.step`` alone, the upper
+bound of any algorithm on this env. On a shared machine the speed of everything drifts by tens of percent within
+seconds, so the measurement interleaves finely: each repeat alternates chunks of ``--chunk`` steps, random, qlearning,
+sarsa, expected_sarsa, random, ... (the models go on learning across chunks with ``reset_num_timesteps=False``), and
+each rate is the total steps over the total time of its chunks. Two ratios per algorithm:
+
+- ``ratio``: training steps/s over random-action steps/s (the issue's target: >= 0.8);
+- ``env_share``: inside the training run itself, the time spent in ``env.step`` over the time of ``learn()``: the
+  same ratio measured on the very same steps, which no drift can bias (the algorithm's own overhead is
+  ``1 / env_share - 1`` of the env's time; the two clock reads per step count as the algorithm's).
 """
 
 import argparse
@@ -20,61 +24,95 @@ from typing import Any
 
 import numpy as np
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_course import SARSA, ExpectedSARSA, QLearning
+from sb3_course.common.tabular import TabularAlgorithm
 
 ENV_ID = "FrozenLake-v1"
 N_ENVS = 8
 ALGOS = {"qlearning": QLearning, "sarsa": SARSA, "expected_sarsa": ExpectedSARSA}
 
 
-def measure_random(timesteps: int, seed: int) -> tuple[float, float]:
-    """:return: steps per second of wall-clock time and of CPU time of this process"""
-    env = make_vec_env(ENV_ID, n_envs=N_ENVS, seed=seed)
-    env.reset()
-    n_steps = timesteps // N_ENVS
-    actions = np.random.default_rng(seed).integers(int(env.action_space.n), size=(n_steps, N_ENVS))  # type: ignore[attr-defined]
-    wall, cpu = time.perf_counter(), time.process_time()
-    for step in range(n_steps):
-        env.step(actions[step])
-    return n_steps * N_ENVS / (time.perf_counter() - wall), n_steps * N_ENVS / (time.process_time() - cpu)
+class TimedStep:
+    """Wraps ``env.step`` of a ``VecEnv`` and adds up its wall-clock time."""
+
+    def __init__(self, env: VecEnv):
+        self.step = env.step
+        self.seconds = 0.0
+
+    def __call__(self, actions: np.ndarray) -> Any:
+        start = time.perf_counter()
+        result = self.step(actions)
+        self.seconds += time.perf_counter() - start
+        return result
 
 
-def measure_algo(algo: str, timesteps: int, seed: int) -> tuple[float, float]:
-    """:return: steps per second of wall-clock time and of CPU time of this process"""
-    env = make_vec_env(ENV_ID, n_envs=N_ENVS, seed=seed)
-    model = ALGOS[algo]("TabularPolicy", env, learning_rate=0.1, gamma=0.95, exploration_fraction=0.5, seed=seed)
-    wall, cpu = time.perf_counter(), time.process_time()
-    model.learn(timesteps)
-    return model.num_timesteps / (time.perf_counter() - wall), model.num_timesteps / (time.process_time() - cpu)
+def random_chunk(env: VecEnv, actions: np.ndarray) -> float:
+    """:return: seconds to step ``env`` through ``actions`` (n_steps, n_envs)"""
+    start = time.perf_counter()
+    for step_actions in actions:
+        env.step(step_actions)
+    return time.perf_counter() - start
+
+
+def learn_chunk(model: TabularAlgorithm, timesteps: int) -> float:
+    """:return: seconds of ``model.learn(timesteps)``, continuing the previous chunks"""
+    start = time.perf_counter()
+    model.learn(timesteps, reset_num_timesteps=model.num_timesteps == 0)
+    return time.perf_counter() - start
+
+
+def run_repeat(names: list[str], timesteps: int, chunk: int, seed: int) -> dict[str, dict[str, float]]:
+    n_chunks, vec_steps = max(1, timesteps // chunk), chunk // N_ENVS
+    random_env = make_vec_env(ENV_ID, n_envs=N_ENVS, seed=seed)
+    random_env.reset()
+    rng = np.random.default_rng(seed)
+    models, timers = {}, {}
+    for name in names:
+        env = make_vec_env(ENV_ID, n_envs=N_ENVS, seed=seed)
+        timers[name] = TimedStep(env)
+        env.step = timers[name]  # type: ignore[method-assign]
+        models[name] = ALGOS[name]("TabularPolicy", env, learning_rate=0.1, gamma=0.95, exploration_fraction=0.5, seed=seed)
+    seconds = {name: 0.0 for name in ["random", *names]}
+    for _ in range(n_chunks):
+        seconds["random"] += random_chunk(random_env, rng.integers(4, size=(vec_steps, N_ENVS)))
+        for name in names:
+            seconds[name] += learn_chunk(models[name], vec_steps * N_ENVS)
+    total_steps = n_chunks * vec_steps * N_ENVS
+    result = {"random": {"fps": total_steps / seconds["random"]}}
+    for name in names:
+        fps = models[name].num_timesteps / seconds[name]
+        result[name] = {"fps": fps, "ratio": fps / result["random"]["fps"], "env_share": timers[name].seconds / seconds[name]}
+    return result
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--timesteps", type=int, default=200_000)
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--timesteps", type=int, default=200_000, help="steps per algorithm and repeat")
+    parser.add_argument("--chunk", type=int, default=16_000, help="steps of one chunk of the interleaving")
+    parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--algos", nargs="+", default=list(ALGOS), choices=list(ALGOS))
     args = parser.parse_args()
-    names = ["random", *args.algos]
-    fps: dict[str, list[float]] = {name: [] for name in names}
-    cpu_fps: dict[str, list[float]] = {name: [] for name in names}
+    repeats = []
     for repeat in range(args.repeats):
-        for name in names:
-            if name == "random":
-                wall, cpu = measure_random(args.timesteps, seed=repeat)
-            else:
-                wall, cpu = measure_algo(name, args.timesteps, seed=repeat)
-            fps[name].append(wall)
-            cpu_fps[name].append(cpu)
-            print(f"{name:15s} repeat {repeat}: {wall:8.0f} steps/s (wall clock), {cpu:8.0f} steps/s (CPU time)", flush=True)
-    summary: dict[str, Any] = {"fps": fps, "cpu_fps": cpu_fps}
-    for label, values in (("wall", fps), ("cpu", cpu_fps)):
-        median = {name: float(np.median(runs)) for name, runs in values.items()}
-        summary[f"median_{label}"] = median
-        summary[f"ratio_per_repeat_{label}"] = {
-            algo: [a / r for a, r in zip(values[algo], values["random"], strict=True)] for algo in args.algos
+        repeats.append(run_repeat(args.algos, args.timesteps, args.chunk, seed=repeat))
+        line = ", ".join(
+            f"{name} {values['fps']:.0f} steps/s"
+            + (f" (ratio {values['ratio']:.3f}, env_share {values['env_share']:.3f})" if name != "random" else "")
+            for name, values in repeats[-1].items()
+        )
+        print(f"repeat {repeat}: {line}", flush=True)
+    summary: dict[str, Any] = {"repeats": repeats}
+    for name in args.algos:
+        summary[name] = {
+            key: {
+                "median": float(np.median([r[name][key] for r in repeats])),
+                "min": float(min(r[name][key] for r in repeats)),
+            }
+            for key in ("ratio", "env_share")
         }
-        summary[f"ratio_of_medians_{label}"] = {algo: median[algo] / median["random"] for algo in args.algos}
+    summary["random_fps_median"] = float(np.median([r["random"]["fps"] for r in repeats]))
     print(json.dumps(summary, indent=1))
 
 

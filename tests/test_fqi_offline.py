@@ -248,8 +248,10 @@ def test_minari_dataset_matches_the_recording(minari_env):
     for start, end in itertools.pairwise(starts):
         np.testing.assert_array_equal(buffer.next_observations[start : end - 1, 0], buffer.observations[start + 1 : end, 0])
         assert buffer.dones[start : end - 1].sum() == 0 and buffer.timeouts[start : end - 1].sum() == 0
-    assert buffer.dones[:, 0].sum() == len(episodes) - 1
-    assert buffer.timeouts[-1, 0] == 1 and buffer.dones[-1, 0] == 0
+    # every episode but the last terminated; the last one either terminated too or was cut by the end of the recording
+    last_cut = bool(buffer.timeouts[-1, 0])
+    assert buffer.dones[:, 0].sum() == len(episodes) - last_cut
+    assert buffer.dones[-1, 0] == (not last_cut) and buffer.timeouts[:, 0].sum() == last_cut
     # FQI's mask: the random CartPole episodes terminate, the last one bootstraps
     model = offline(env, "test/cartpole-random-v0")
     np.testing.assert_array_equal(model.transitions().terminated, buffer.dones[:, 0])

@@ -5,6 +5,7 @@ step. Sutton & Barto, *Reinforcement Learning: An Introduction* (2nd ed.), chapt
 """
 
 from abc import abstractmethod
+from collections.abc import Iterator
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -26,11 +27,15 @@ SelfTabularAlgorithm = TypeVar("SelfTabularAlgorithm", bound="TabularAlgorithm")
 SUPPORTED_SPACES = (spaces.Discrete,)
 
 
-# steps planned at once by _StepPlan
+# steps planned at once by plan_steps
 PLAN_STEPS = 256
 
 
-class _StepPlan:
+# (progress remaining, epsilon, alpha, this step's exploration: (coins, random actions) or None when no env explores)
+PlannedStep = tuple[float, float, float, tuple[np.ndarray, np.ndarray] | None]
+
+
+def plan_steps(model: "TabularAlgorithm", n_steps: int) -> Iterator[PlannedStep]:
     """
     The schedules and the exploration draws of the next ``n_steps`` steps, computed in a few array operations:
     a tabular method's per-step cost is numpy's per-call overhead on arrays of ``n_envs`` numbers, so the coins and
@@ -41,24 +46,21 @@ class _StepPlan:
 
     :param model: the algorithm, at the start of the first planned step
     :param n_steps: number of steps to plan
+    :return: an iterator over the planned steps
     """
-
-    def __init__(self, model: "TabularAlgorithm", n_steps: int):
-        n_envs, n_actions = model.n_envs, model._n_actions
-        starts = model.num_timesteps + n_envs * np.arange(n_steps)
-        self.progress_remaining: list[float] = (1.0 - starts / model._total_timesteps).tolist()
-        self.epsilons = [float(model.exploration_schedule(p)) for p in self.progress_remaining]
-        self.alphas = [float(model.lr_schedule(p)) for p in self.progress_remaining]
-        # one draw for the coin and one for the random action of every env at every step
-        uniform = np.random.random((n_steps, 2, n_envs))
-        self.explore = uniform[:, 0] < np.array(self.epsilons)[:, None]
-        # (rounding could reach n_actions when u is just below 1)
-        self.random_actions = np.minimum((uniform[:, 1] * n_actions).astype(np.int64), n_actions - 1)
-        self.any_explore: list[bool] = self.explore.any(axis=1).tolist()
-        self.next = 0
-
-    def exhausted(self) -> bool:
-        return self.next == len(self.progress_remaining)
+    n_envs, n_actions = model.n_envs, model._n_actions
+    starts = model.num_timesteps + n_envs * np.arange(n_steps)
+    progress_remaining: list[float] = (1.0 - starts / model._total_timesteps).tolist()
+    epsilons = [float(model.exploration_schedule(p)) for p in progress_remaining]
+    alphas = [float(model.lr_schedule(p)) for p in progress_remaining]
+    # one draw for the coin and one for the random action of every env at every step
+    uniform = np.random.random((n_steps, 2, n_envs))
+    explore = uniform[:, 0] < np.array(epsilons)[:, None]
+    # (rounding could reach n_actions when u is just below 1)
+    random_actions = np.minimum((uniform[:, 1] * n_actions).astype(np.int64), n_actions - 1)
+    any_explore = [bool(any_k) for any_k in np.any(explore, axis=1).tolist()]
+    exploration = [(explore[k], random_actions[k]) if any_k else None for k, any_k in enumerate(any_explore)]
+    return iter(list(zip(progress_remaining, epsilons, alphas, exploration, strict=True)))
 
 
 class TabularAlgorithm(BaseAlgorithm):
@@ -185,7 +187,7 @@ class TabularAlgorithm(BaseAlgorithm):
         # sum of squared TD errors since the last dump_logs(), and _n_updates then
         self._td_error_sum, self._n_updates_at_dump = 0.0, self._n_updates
         self._alpha = self.lr_schedule(1.0)
-        self._plan: _StepPlan | None = None
+        self._plan: Iterator[PlannedStep] = iter(())
         self._step_exploration: tuple[np.ndarray, np.ndarray] | None = None
 
     def _excluded_save_params(self) -> list[str]:
@@ -246,7 +248,7 @@ class TabularAlgorithm(BaseAlgorithm):
 
     def _step_epsilon_greedy(self, states: np.ndarray) -> np.ndarray:
         """
-        Epsilon-greedy actions for the ``n_envs`` envs with this step's planned draws (see :class:`_StepPlan`);
+        Epsilon-greedy actions for the ``n_envs`` envs with this step's planned draws (see :func:`plan_steps`);
         call it once per step.
 
         :param states: table indices of one state per env, ``(n_envs,)``
@@ -304,22 +306,20 @@ class TabularAlgorithm(BaseAlgorithm):
         td_errors += rewards
         td_errors -= q_flat[flat]
         # duplicated (s, a) pairs share the step: each gets alpha * (its TD error) / (number of duplicates)
-        counts = np.bincount(flat)[flat]
-        np.add.at(q_flat, flat, td_errors * (self._alpha / counts))
+        steps = td_errors / np.bincount(flat)[flat]
+        steps *= self._alpha
+        np.add.at(q_flat, flat, steps)
         return td_errors
 
     @staticmethod
     def _final_observations(
-        new_obs: np.ndarray, dones: np.ndarray, infos: list[dict[str, Any]], done_envs: list[int]
+        new_obs: np.ndarray, dones: np.ndarray, infos: list[dict[str, Any]]
     ) -> tuple[np.ndarray, np.ndarray]:
         """
-        :param done_envs: the envs whose episode ended at this step
         :return: ``s'`` of every env (the final observation, not the reset one, where a time limit cut the
             episode) and whether the episode *terminated*
         """
-        truncated = [idx for idx in done_envs if infos[idx].get("TimeLimit.truncated", False)]
-        if not truncated:
-            return new_obs, dones
+        truncated = [idx for idx in np.flatnonzero(dones).tolist() if infos[idx].get("TimeLimit.truncated", False)]
         next_obs, terminated = new_obs.copy(), dones.copy()
         for idx in truncated:
             # truncation is not termination: bootstrap from the final state (SB3 #284)
@@ -336,15 +336,12 @@ class TabularAlgorithm(BaseAlgorithm):
 
         :return: False if a callback stopped training
         """
-        plan = self._plan
-        if plan is None or plan.exhausted():
-            plan = self._plan = _StepPlan(self, PLAN_STEPS)
-        k = plan.next
-        plan.next = k + 1
+        planned = next(self._plan, None)
+        if planned is None:
+            self._plan = plan_steps(self, PLAN_STEPS)
+            planned = next(self._plan)
         # this step's progress remaining, epsilon, alpha and exploration draws
-        self._current_progress_remaining = plan.progress_remaining[k]
-        self.exploration_rate, self._alpha = plan.epsilons[k], plan.alphas[k]
-        self._step_exploration = (plan.explore[k], plan.random_actions[k]) if plan.any_explore[k] else None
+        self._current_progress_remaining, self.exploration_rate, self._alpha, self._step_exploration = planned
         obs_start = self._observation_start
         last_obs: np.ndarray = self._last_obs  # type: ignore[assignment]
         states = last_obs - obs_start if obs_start else last_obs
@@ -353,13 +350,15 @@ class TabularAlgorithm(BaseAlgorithm):
         assert isinstance(new_obs, np.ndarray)
         self.num_timesteps += env.num_envs
 
-        n_done = np.count_nonzero(dones)
+        n_done = int(np.count_nonzero(dones))
         next_obs, terminated = new_obs, None
         if n_done:
-            done_envs = np.flatnonzero(dones).tolist()
-            next_obs, terminated = self._final_observations(new_obs, dones, infos, done_envs)
+            done_infos = [infos[idx] for idx in np.flatnonzero(dones).tolist()]
+            terminated = dones
+            if any(info.get("TimeLimit.truncated", False) for info in done_infos):
+                next_obs, terminated = self._final_observations(new_obs, dones, infos)
             # (the Monitor's episode info and is_success only come with the last step of an episode)
-            self._update_info_buffer([infos[idx] for idx in done_envs], dones[done_envs])
+            self._update_info_buffer(done_infos, [True] * n_done)  # type: ignore[arg-type]
         next_states = next_obs - obs_start if obs_start else next_obs
         td_errors = self.train(states, actions, rewards, next_states, terminated)
         self._n_updates += 1
@@ -373,11 +372,16 @@ class TabularAlgorithm(BaseAlgorithm):
         # an EvalCallback's predict() switched the policy to eval mode
         if not self.policy.training:
             self.policy.set_training_mode(True)
+        if n_done:
+            self._count_episodes(n_done, log_interval)
+        return True
+
+    def _count_episodes(self, n_done: int, log_interval: int | None) -> None:
+        # dump the logs every log_interval episodes, as SB3's off-policy algorithms
         for _ in range(n_done):
             self._episode_num += 1
             if log_interval is not None and self._episode_num % log_interval == 0:
                 self.dump_logs()
-        return True
 
     def dump_logs(self) -> None:
         """Write the log: ``train/`` and ``rollout/exploration_rate`` here, then SB3's ``time/`` and ``rollout/`` keys."""
@@ -420,7 +424,7 @@ class TabularAlgorithm(BaseAlgorithm):
         self._q = self.policy.numpy_table()
         self._q_flat = self._q.reshape(-1)
         # planned for this call's total_timesteps
-        self._plan = None
+        self._plan = iter(())
         self.policy.set_training_mode(True)
         callback.on_training_start(locals(), globals())
         callback.on_rollout_start()

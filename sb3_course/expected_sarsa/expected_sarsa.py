@@ -89,8 +89,14 @@ class ExpectedSARSA(TabularAlgorithm):
 
     def _bootstrap_values(self, next_states: np.ndarray) -> np.ndarray:
         q_next = self._q[next_states]
-        # expectation of Q(s', a') under the epsilon-greedy policy of this step
-        return (1.0 - self.exploration_rate) * q_next.max(axis=1) + self.exploration_rate * q_next.mean(axis=1)
+        epsilon = self.exploration_rate
+        # expectation of Q(s', a') under this step's epsilon-greedy policy: (1 - eps) max + eps mean (in place)
+        expected = np.maximum.reduce(q_next, axis=1)
+        expected *= 1.0 - epsilon
+        mean = np.add.reduce(q_next, axis=1)
+        mean *= epsilon / self._n_actions
+        expected += mean
+        return expected
 
     def learn(
         self: SelfExpectedSARSA,
