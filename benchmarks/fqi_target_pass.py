@@ -26,7 +26,7 @@ def main() -> None:
     parser.add_argument("--n-transitions", type=int, default=1_000_000)
     parser.add_argument("--net-arch", type=int, nargs="+", default=[256, 256])
     parser.add_argument("--num-threads", type=int, default=2)
-    parser.add_argument("--target-batch-size", type=int, default=65_536)
+    parser.add_argument("--target-batch-size", type=int, default=4096)
     parser.add_argument("--double-q", action="store_true")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--iterations", type=int, default=2)

@@ -8,7 +8,7 @@
 # policy from the start distribution within the env's time limit, next to an optimal policy's.
 
 # Tuned 2026-12-13 (tabular_tuning.py, seeds 0-2, 2e5 steps): 0.7298 / 0.7298 / 0.7298 (optimum 0.7402 within the
-# 100-step limit); learning_rate 0.1, exploration_final_eps 0.05, exploration_fraction 0.5: 0.501 / 0.639 / 0.730.
+# 100-step limit); learning_rate 0.1, exploration_final_eps 0.05, exploration_fraction 0.5: 0.7298 / 0.7281 / 0.7298.
 FrozenLake-v1:
   n_envs: 8
   n_timesteps: !!float 2e5

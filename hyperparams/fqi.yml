@@ -112,7 +112,7 @@ atari:
   gamma: 0.99
   exploration_fraction: 0.1
   exploration_final_eps: 0.01
-  target_batch_size: 4096
+  target_batch_size: 1024
 
 # Not tuned: first guess for any other env
 default:

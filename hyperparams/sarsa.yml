@@ -9,18 +9,19 @@
 # trains each seed with the entry and computes, from the env's P table, the expected return of the learned greedy
 # policy from the start distribution within the env's time limit, next to an optimal policy's.
 
-# Tuned 2026-12-13 (tabular_tuning.py, seeds 0-2, 2e5 steps): 0.7402 / 0.7298 / 0.7298 (optimum 0.7402 within the
-# 100-step limit); exploration_final_eps=0, exploration_fraction=0.8, learning_rate 0.05 or lin_0.1: 0.7298 on all.
+# Tuned 2026-12-13 (tabular_tuning.py, seeds 0-2, 2e5 steps): 0.7298 / 0.7298 / 0.7298 (optimum 0.7402 within the
+# 100-step limit); learning_rate 0.1: 0.7298 / 0.7298 / 0.5007; also 0.7298 on all three with 3e5 steps, or with
+# exploration_final_eps=0 and exploration_fraction=0.8.
 FrozenLake-v1:
   n_envs: 8
   n_timesteps: !!float 2e5
   policy: 'TabularPolicy'
-  learning_rate: 0.1
+  learning_rate: 0.05
   gamma: 0.99
   exploration_fraction: 0.5
   exploration_final_eps: 0.05
 
-# Tuned 2026-12-13 (tabular_tuning.py, seeds 0-2, 1e5 steps): -17 / -17 / -17: the safe path two rows above the cliff
+# Tuned 2026-12-13 (tabular_tuning.py, seeds 0-2, 1e5 steps): -17 / -17 / -17: the safe path along the top row
 # (optimum -13, Q-learning's path along the edge); still -17 with exploration_final_eps=0 and 2e5 steps.
 CliffWalking-v1:
   n_envs: 8
@@ -31,8 +32,8 @@ CliffWalking-v1:
   exploration_fraction: 0.5
   exploration_final_eps: 0.05
 
-# Tuned 2026-12-13 (tabular_tuning.py, seeds 0-2, 3e5 steps): 7.917 / 7.877 / 7.857 (optimum 7.93); with
-# exploration_final_eps=0.05, exploration_fraction=0.5: 7.75 / 7.85 / 7.897.
+# Tuned 2026-12-13 (tabular_tuning.py, seeds 0-2, 3e5 steps): 7.890 / 7.877 / 7.883 (optimum 7.93); with
+# exploration_final_eps=0.05, exploration_fraction=0.5: 7.890 / 7.863 / 7.823.
 Taxi-v4:
   n_envs: 8
   n_timesteps: !!float 3e5
@@ -52,7 +53,7 @@ GridWorld-v0:
   exploration_fraction: 0.5
   exploration_final_eps: 0.05
 
-# Untuned for other envs: the FrozenLake-v1 / CliffWalking-v1 settings.
+# Untuned for other envs: the CliffWalking-v1 settings.
 default:
   n_envs: 8
   n_timesteps: !!float 1e5

@@ -350,6 +350,10 @@ def test_save_load(tmp_path, algo):
     assert loaded.num_timesteps == num_timesteps + 1000
     assert max(epsilons) == pytest.approx(0.05)
     assert not np.array_equal(loaded.q_values(np.arange(16)), table), "the loaded table did not learn"
+    # load with another number of envs, then learn
+    other = algo.load(tmp_path / "model.zip", env=make_vec_env("FrozenLake-v1", n_envs=3, seed=1))
+    other.learn(300, reset_num_timesteps=False)
+    assert other.num_timesteps == num_timesteps + 300
     # set_env (same number of envs, as SB3 requires)
     loaded.set_env(make_vec_env("FrozenLake-v1", n_envs=2, seed=2))
     loaded.learn(300, reset_num_timesteps=False)

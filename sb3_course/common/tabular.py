@@ -89,7 +89,8 @@ class TabularAlgorithm(BaseAlgorithm):
     it off, the final observation (``infos[i]["terminal_observation"]``, not the reset one) is bootstrapped
     (SB3 #284, the ``timeouts`` of the replay buffer).
 
-    The per-step path uses only numpy (the Q-table is a numpy view of the policy's parameter): no torch call.
+    The per-step path uses only numpy (the Q-table is a numpy view of the policy's parameter): no torch call; the
+    schedules and the epsilon-greedy draws are planned ``PLAN_STEPS`` steps at a time (:func:`plan_steps`).
 
     :param policy: The policy model to use (``"TabularPolicy"``)
     :param env: The environment to learn from (if registered in Gym, can be str)

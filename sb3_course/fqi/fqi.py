@@ -180,7 +180,7 @@ class FQI(OffPolicyAlgorithm):
         max_grad_norm: float = 10.0,
         double_q: bool = False,
         reset_each_iteration: bool = False,
-        target_batch_size: int = 65_536,
+        target_batch_size: int = 4096,
         collection_policy: str | BaseAlgorithm = "epsilon_greedy",
         exploration_fraction: float = 0.1,
         exploration_initial_eps: float = 1.0,
