@@ -6,6 +6,7 @@ step. Sutton & Barto, *Reinforcement Learning: An Introduction* (2nd ed.), chapt
 
 from abc import abstractmethod
 from collections.abc import Iterator
+from functools import partial
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -19,6 +20,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import ConstantSchedule, LinearSchedule
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_course.common.checks import require as require_hyperparameter
 from sb3_course.common.spaces import check_spaces
 from sb3_course.common.tabular_policy import TabularPolicy
 
@@ -158,10 +160,7 @@ class TabularAlgorithm(BaseAlgorithm):
             self._setup_model()
 
     def _check_hyperparameters(self) -> None:
-        def require(condition: bool, name: str, accepted: str) -> None:
-            if not condition:
-                raise ValueError(f"Invalid {name}={getattr(self, name)!r}: expected {accepted}")
-
+        require = partial(require_hyperparameter, self)
         require(0.0 <= self.gamma <= 1.0, "gamma", "a float in [0, 1]")
         require(0.0 <= self.exploration_fraction <= 1.0, "exploration_fraction", "a float in [0, 1]")
         for name in ("exploration_initial_eps", "exploration_final_eps"):

@@ -9,6 +9,7 @@ import importlib
 import json
 import zipfile
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
@@ -25,6 +26,7 @@ from stable_baselines3.common.utils import LinearSchedule, obs_as_tensor
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 from torch.nn import functional as F
 
+from sb3_course.common.checks import require as require_hyperparameter
 from sb3_course.common.datasets import load_dataset
 from sb3_course.common.spaces import check_spaces
 from sb3_course.fqi.policies import CONTINUOUS_POLICIES, CEMQPolicy, CnnPolicy, FQIPolicy, MlpPolicy, MultiInputPolicy
@@ -244,10 +246,7 @@ class FQI(OffPolicyAlgorithm):
                 self._load_dataset()
 
     def _check_hyperparameters(self) -> None:
-        def require(condition: bool, name: str, accepted: str) -> None:
-            if not condition:
-                raise ValueError(f"Invalid {name}={getattr(self, name)!r}: expected {accepted}")
-
+        require = partial(require_hyperparameter, self)
         require(isinstance(self.n_iterations, int) and self.n_iterations >= 1, "n_iterations", "an integer >= 1")
         require(isinstance(self.gradient_steps, int) and self.gradient_steps >= 1, "gradient_steps", "an integer >= 1")
         require(isinstance(self.batch_size, int) and self.batch_size >= 1, "batch_size", "an integer >= 1")

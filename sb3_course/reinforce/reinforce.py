@@ -6,6 +6,7 @@ Paper: https://link.springer.com/article/10.1007/BF00992696
 
 import warnings
 from dataclasses import dataclass
+from functools import partial
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -19,6 +20,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorch
 from stable_baselines3.common.utils import FloatSchedule, obs_as_tensor, update_learning_rate
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_course.common.checks import require as require_hyperparameter
 from sb3_course.common.episodes import Episode, EpisodeBuffer
 from sb3_course.common.returns import monte_carlo_returns
 from sb3_course.common.spaces import check_spaces
@@ -188,10 +190,7 @@ class REINFORCE(OnPolicyAlgorithm):
             self._setup_model()
 
     def _check_hyperparameters(self) -> None:
-        def require(condition: bool, name: str, accepted: str) -> None:
-            if not condition:
-                raise ValueError(f"Invalid {name}={getattr(self, name)!r}: expected {accepted}")
-
+        require = partial(require_hyperparameter, self)
         require(isinstance(self.n_episodes, int) and self.n_episodes >= 1, "n_episodes", "an integer >= 1")
         require(0.0 <= self.gamma <= 1.0, "gamma", "a float in [0, 1]")
         require(self.baseline in BASELINES, "baseline", f"one of {BASELINES}")
