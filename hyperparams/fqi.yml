@@ -66,7 +66,8 @@ LunarLander-v3:
   exploration_final_eps: 0.1
   policy_kwargs: "dict(net_arch=[256, 256])"
 
-# First guess, one check (seed 0, 5k steps, K=5, S=200): greedy mean -121 over 3 episodes. Not a benchmark yet.
+# Checked 2026-12-13 (zoo evaluation, greedy 10 episodes every 5k steps, seeds 0-1, 20k steps): -159/-133/-146/-99
+# and -125/-117/-145/-138 at 5k/10k/15k/20k. Not tuned further. See docs/benchmarks.md.
 Pendulum-v1:
   n_timesteps: !!float 2e4
   policy: 'MlpPolicy'
