@@ -4,15 +4,12 @@ Tabular Q-learning (Watkins, 1989; Watkins & Dayan, 1992), Sutton & Barto (2nd e
 Paper: https://link.springer.com/article/10.1007/BF00992698
 """
 
-from typing import Any, ClassVar, TypeVar
+from typing import TypeVar
 
 import numpy as np
-import torch as th
-from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import MaybeCallback
 
 from sb3_course.common.tabular import TabularAlgorithm
-from sb3_course.qlearning.policies import TabularPolicy
 
 SelfQLearning = TypeVar("SelfQLearning", bound="QLearning")
 
@@ -48,41 +45,7 @@ class QLearning(TabularAlgorithm):
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"TabularPolicy": TabularPolicy}
-
-    def __init__(
-        self,
-        policy: str | type[TabularPolicy],
-        env: GymEnv | str,
-        learning_rate: float | Schedule = 0.1,
-        gamma: float = 0.99,
-        exploration_fraction: float = 0.1,
-        exploration_initial_eps: float = 1.0,
-        exploration_final_eps: float = 0.05,
-        stats_window_size: int = 100,
-        tensorboard_log: str | None = None,
-        policy_kwargs: dict[str, Any] | None = None,
-        verbose: int = 0,
-        seed: int | None = None,
-        device: th.device | str = "cpu",
-        _init_setup_model: bool = True,
-    ):
-        super().__init__(
-            policy,
-            env,
-            learning_rate=learning_rate,
-            gamma=gamma,
-            exploration_fraction=exploration_fraction,
-            exploration_initial_eps=exploration_initial_eps,
-            exploration_final_eps=exploration_final_eps,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            policy_kwargs=policy_kwargs,
-            verbose=verbose,
-            seed=seed,
-            device=device,
-            _init_setup_model=_init_setup_model,
-        )
+    # the constructor, "TabularPolicy" alias and loop are TabularAlgorithm's: only the targets differ
 
     def _behaviour_actions(self, states: np.ndarray) -> np.ndarray:
         # chosen from the table as updated by the previous step
