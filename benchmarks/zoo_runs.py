@@ -61,8 +61,10 @@ def main() -> None:
     parser.add_argument("--within", type=int, default=None)
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--log-folder", default="logs/benchmarks")
+    parser.add_argument("--reference", default=None, help="the wall-clock ratios are against it (default: the last one)")
     args = parser.parse_args()
-    jobs = [(algo, seed) for algo in args.algos for seed in args.seeds]
+    # seed by seed, so that with 2 jobs the algorithms being compared run side by side under the same load
+    jobs = [(algo, seed) for seed in args.seeds for algo in args.algos]
     with ThreadPoolExecutor(args.jobs) as pool:
         results = list(pool.map(lambda job: run(job[0], args.env, job[1], args), jobs))
     for result in results:
@@ -77,8 +79,18 @@ def main() -> None:
             "last3_all_at_threshold": sum(args.threshold is not None and min(r["last3"]) >= args.threshold for r in runs),
             "mean_best": round(float(np.mean([r["best"] for r in runs])), 1) if runs else None,
             "mean_last": round(float(np.mean([r["last3"][-1] for r in runs])), 1) if runs else None,
+            "mean_wall_s": round(float(np.mean([r["wall_s"] for r in runs])), 1) if runs else None,
         }
         print("SUMMARY", json.dumps(summary))
+    reference = args.reference or args.algos[-1]
+    walls = {r["algo"]: [] for r in results if "error" not in r}
+    for r in results:
+        if "error" not in r:
+            walls[r["algo"]].append(r["wall_s"])
+    for algo in args.algos:
+        if algo != reference and walls.get(algo) and walls.get(reference):
+            ratio = np.mean(walls[algo]) / np.mean(walls[reference])
+            print(f"WALL RATIO {algo} / {reference}: {ratio:.3f} (mean wall-clock of the whole command, same run)")
 
 
 if __name__ == "__main__":

@@ -224,21 +224,24 @@ class Spy:
         self.q_net_target_at_step: list[dict[str, th.Tensor]] = []
         self.optimizer_state_sizes: list[int] = []
         self.compute_calls = 0
-        regression_step, compute_targets = model._regression_step, model.compute_targets
+        minibatches, compute_targets = model._minibatches, model.compute_targets
 
-        def spy_regression_step(data, targets, indices):
-            self.targets.append(targets.clone())
-            self.target_ids.append(id(targets))
-            self.q_net_at_step.append(state(model.policy.q_net))
-            self.q_net_target_at_step.append(state(model.policy.q_net_target))
-            self.optimizer_state_sizes.append(len(model.policy.optimizer.state))
-            return regression_step(data, targets, indices)
+        def spy_minibatches(data, targets, gradient_steps):
+            # recorded just before each regression step, with the whole dataset's targets it draws from
+            for obs, actions, minibatch_targets in minibatches(data, targets, gradient_steps):
+                assert th.isin(minibatch_targets, targets).all()
+                self.targets.append(targets.clone())
+                self.target_ids.append(id(targets))
+                self.q_net_at_step.append(state(model.policy.q_net))
+                self.q_net_target_at_step.append(state(model.policy.q_net_target))
+                self.optimizer_state_sizes.append(len(model.policy.optimizer.state))
+                yield obs, actions, minibatch_targets
 
         def spy_compute_targets(data):
             self.compute_calls += 1
             return compute_targets(data)
 
-        model._regression_step = spy_regression_step  # type: ignore[method-assign]
+        model._minibatches = spy_minibatches  # type: ignore[method-assign]
         model.compute_targets = spy_compute_targets  # type: ignore[method-assign]
 
 
@@ -432,7 +435,7 @@ def test_regression_trains_the_features_extractor(kind):
     """
     The regression's loss reaches the features extractor (with gradients) and trains it, for Box actions too:
     CEMQPolicy builds its critic with share_features_extractor=False so that "the critic's loss trains its features
-    extractor" (a NatureCNN for image observations).
+    extractor" (the CnnPolicy's DQN2013CNN for image observations).
     """
     model = batch_norm_model(kind, gradient_steps=3, learning_rate=0.1)
     extractor = model.policy.q_net.features_extractor
@@ -453,3 +456,28 @@ def test_batch_norm_statistics_move_in_regression_only(kind):
     assert th.equal(before, extractor.batch_norm.running_mean)
     model.learn(3)
     assert not th.allclose(before, extractor.batch_norm.running_mean)
+
+
+def test_minibatches_gathered_in_blocks_are_the_per_step_draws(monkeypatch):
+    """Gathering many steps' minibatches at once draws exactly what one draw per step would (same RNG stream)."""
+    import sb3_course.fqi.fqi as fqi_module
+
+    model = make_model(DISCRETE, gradient_steps=7, batch_size=4)
+    data = model.transitions()
+    targets = model.compute_targets(data)
+
+    def draw(block_bytes: int) -> list[tuple[th.Tensor, th.Tensor, th.Tensor]]:
+        monkeypatch.setattr(fqi_module, "BLOCK_BYTES", block_bytes)
+        np.random.seed(0)
+        return list(model._minibatches(data, targets, 7))
+
+    one_per_block, all_in_one = draw(1), draw(2**30)
+    assert len(one_per_block) == len(all_in_one) == 7
+    np.random.seed(0)
+    for step, (obs, actions, minibatch_targets) in enumerate(all_in_one):
+        indices = np.random.randint(0, len(data), size=4)  # what a per-step draw would pick
+        assert th.equal(obs, th.as_tensor(data.observations[indices]))
+        assert th.equal(actions, th.as_tensor(data.actions[indices]))
+        assert th.equal(minibatch_targets, targets[indices])
+        for got, expected in zip(one_per_block[step], all_in_one[step], strict=True):
+            assert th.equal(got, expected)

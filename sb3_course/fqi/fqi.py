@@ -8,6 +8,7 @@ Riedmiller (2005), "Neural Fitted Q Iteration"; Kalashnikov et al. (2018), "QT-O
 import importlib
 import json
 import zipfile
+from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -36,6 +37,8 @@ SelfFQI = TypeVar("SelfFQI", bound="FQI")
 LOSSES = ("huber", "mse")
 COLLECTION_POLICIES = ("epsilon_greedy", "random")
 SUPPORTED_ACTION_SPACES = (spaces.Discrete, spaces.Box)
+# minibatches are gathered in blocks of about this many bytes of observations
+BLOCK_BYTES = 64 * 2**20
 SUPPORTED_OBSERVATION_SPACES = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary, spaces.Dict)
 
 
@@ -356,9 +359,8 @@ class FQI(OffPolicyAlgorithm):
             self.policy.q_net.load_state_dict(self.policy.make_q_net().state_dict())
             self.policy.optimizer.state.clear()
         self.policy.set_training_mode(True)
-        for _ in range(gradient_steps):
-            indices = np.random.randint(0, len(data), size=self.batch_size)
-            self._regression_step(data, targets, indices)
+        for obs, actions, target_q_values in self._minibatches(data, targets, gradient_steps):
+            self._regression_step(obs, actions, target_q_values)
             if callback is not None:
                 self.num_timesteps += 1
                 callback.update_locals(locals())
@@ -368,12 +370,30 @@ class FQI(OffPolicyAlgorithm):
         self.logger.record("train/target_mean", targets.mean().item())
         return True
 
-    def _regression_step(self, data: Transitions, targets: th.Tensor, indices: np.ndarray) -> None:
+    def _minibatches(
+        self, data: Transitions, targets: th.Tensor, gradient_steps: int
+    ) -> Iterator[tuple[th.Tensor | dict[str, th.Tensor], th.Tensor, th.Tensor]]:
+        """
+        ``gradient_steps`` minibatches of ``batch_size`` transitions drawn uniformly with replacement, gathered and
+        moved to the device in blocks of many steps (about 64 MiB of observations each), not one step at a time.
+        """
+        row_bytes = sum(value[0].nbytes for value in data.observations.values()) if isinstance(data.observations, dict) \
+            else data.observations[0].nbytes  # fmt: skip
+        steps_per_block = max(1, BLOCK_BYTES // max(1, row_bytes * self.batch_size))
+        for first in range(0, gradient_steps, steps_per_block):
+            n_steps = min(steps_per_block, gradient_steps - first)
+            indices = np.random.randint(0, len(data), size=n_steps * self.batch_size)
+            obs = self._to_tensor(_rows(data.observations, indices))
+            actions = th.as_tensor(data.actions[indices], device=self.device)
+            block_targets = targets[th.as_tensor(indices, device=self.device)]
+            for step in range(n_steps):
+                rows = slice(step * self.batch_size, (step + 1) * self.batch_size)
+                step_obs = {key: value[rows] for key, value in obs.items()} if isinstance(obs, dict) else obs[rows]
+                yield step_obs, actions[rows], block_targets[rows]
+
+    def _regression_step(self, obs: th.Tensor | dict[str, th.Tensor], actions: th.Tensor, target_q_values: th.Tensor) -> None:
         """One gradient step on ``loss(Q_phi(s_i, a_i), y_i)`` over a minibatch."""
-        obs = self._to_tensor(_rows(data.observations, indices))
-        actions = th.as_tensor(data.actions[indices], device=self.device)
         current_q_values = self.policy.q_value(obs, actions)
-        target_q_values = targets[th.as_tensor(indices, device=self.device)]
         loss_fn = F.smooth_l1_loss if self.loss == "huber" else F.mse_loss
         loss = loss_fn(current_q_values, target_q_values)
         self.policy.optimizer.zero_grad()
@@ -458,8 +478,10 @@ class FQI(OffPolicyAlgorithm):
 
     def _epsilon_greedy(self, actor: BaseAlgorithm, observation: Any) -> np.ndarray:
         """Greedy actions of ``actor``, each replaced by a uniformly random one with probability ``exploration_rate``."""
+        explore = np.random.rand(self.n_envs) < self.exploration_rate
+        if explore.all():  # no greedy action is needed
+            return np.array([self.action_space.sample() for _ in range(self.n_envs)])
         actions, _ = actor.predict(observation, deterministic=True)
-        explore = np.random.rand(len(actions)) < self.exploration_rate
         for env_idx in np.flatnonzero(explore):
             actions[env_idx] = self.action_space.sample()
         return actions
