@@ -97,13 +97,20 @@ MountainCarContinuous-v0:
   exploration_final_eps: 0.1
   policy_kwargs: "dict(net_arch=[64, 64], cem_iterations=3, cem_population=64, cem_elite_frac=0.1, cem_initial_std=1.0)"
 
-# Not tuned: first guess for Atari (the zoo's Atari pipeline: AtariWrapper, 4 stacked frames)
+# Not tuned, never run to the end: a first guess for Atari modelled on the zoo's dqn.yml `atari` entry (its Atari
+# pipeline: AtariWrapper, 4 stacked frames; its buffer, learning rate, batch size, 100k random steps and exploration
+# schedule). The Q-network is the one of the slides, the 2013 DQN's (sb3_course.policies.DQN2013CNN, also the
+# CnnPolicy default; named here to be explicit). FQI's schedule is ours: K=4 fits of S=2500 steps after every
+# N=10k new transitions, i.e. 1 gradient step per env step (the zoo's DQN: 1 per 4) and targets frozen for 2500
+# gradient steps (DQN: 250).
 atari:
   env_wrapper:
     - stable_baselines3.common.atari_wrappers.AtariWrapper
   frame_stack: 4
   n_timesteps: !!float 1e7
   policy: 'CnnPolicy'
+  policy_kwargs: "dict(features_extractor_class=DQN2013CNN, net_arch=[])"
+  learning_starts: 100000
   learning_rate: !!float 1e-4
   batch_size: 32
   buffer_size: 100000

@@ -196,11 +196,25 @@ OUR_ALGOS: dict[str, ZooAlgo] = {
 OFF_POLICY: frozenset[str] = frozenset(name for name, spec in OUR_ALGOS.items() if spec.off_policy)
 
 
+# Our names usable inside the strings the zoo eval()s, e.g. ``policy_kwargs: "dict(features_extractor_class=DQN2013CNN)"``
+ZOO_NAMES: dict[str, str] = {
+    "DQN2013CNN": "sb3_course.policies:DQN2013CNN",
+}
+# The zoo modules whose globals those strings are eval()'d in: exp_manager for the yml's policy_kwargs /
+# replay_buffer_kwargs (ExperimentManager._preprocess_hyperparams), utils for ``-params`` (StoreDict)
+_ZOO_EVAL_MODULES = ("rl_zoo3.exp_manager", "rl_zoo3.utils")
+
+
 def register_with_zoo() -> None:
     """
     Put our algorithms into ``rl_zoo3.utils.ALGOS`` and their samplers/converters into
     ``rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER`` / ``HYPERPARAMS_CONVERTER``.
     The zoo's dicts are mutated in place (train/enjoy/record_video imported them by reference). Idempotent.
+
+    Also puts the names of ``ZOO_NAMES`` (``DQN2013CNN``) into the globals of ``rl_zoo3.exp_manager`` and
+    ``rl_zoo3.utils``, where the zoo evaluates the yml's ``policy_kwargs`` strings and the ``-params`` values, so
+    that ``policy_kwargs: "dict(features_extractor_class=DQN2013CNN, net_arch=[])"`` works in a hyperparameter file
+    and on the command line, as the zoo's own names (``nn``, ``th``) do.
     """
     from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
     from rl_zoo3.utils import ALGOS
@@ -212,6 +226,11 @@ def register_with_zoo() -> None:
             HYPERPARAMS_SAMPLER[name] = spec.sampler  # type: ignore[assignment]
         if spec.converter is not None:
             HYPERPARAMS_CONVERTER[name] = spec.converter  # type: ignore[assignment]
+    for module_name in _ZOO_EVAL_MODULES:
+        module = importlib.import_module(module_name)
+        for name, path in ZOO_NAMES.items():
+            module_path, attribute = path.split(":")
+            setattr(module, name, getattr(importlib.import_module(module_path), attribute))
 
 
 def default_conf_file(algo: str) -> Path:

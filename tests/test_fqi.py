@@ -488,7 +488,7 @@ def test_observation_spaces(obs_space, action_space):
 
 @pytest.mark.parametrize("action_space", [spaces.Discrete(2), spaces.Box(-1.0, 1.0, shape=(1,))], ids=str)
 def test_image_observation(action_space):
-    """CnnPolicy (NatureCNN, transposed by SB3) on tiny uint8 images; the regression trains the CNN."""
+    """CnnPolicy (DQN2013CNN, transposed by SB3) on tiny uint8 images; the regression trains the CNN."""
     obs_space = spaces.Box(0, 255, shape=(36, 36, 1), dtype=np.uint8)
     env = make_vec_env(lambda: SpaceEnv(obs_space, action_space, ep_length=5), n_envs=2)
     policy_kwargs: dict[str, Any] = dict(net_arch=[8], features_extractor_kwargs=dict(features_dim=8))

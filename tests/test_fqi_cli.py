@@ -194,8 +194,12 @@ def test_collect_argument_errors(tmp_path, monkeypatch, capsys):
 
 
 def test_shipped_hyperparameters():
-    from sb3_course import FQI
+    import rl_zoo3.exp_manager
 
+    from sb3_course import FQI
+    from sb3_course.zoo import register_with_zoo
+
+    register_with_zoo()  # policy_kwargs strings are evaluated where the zoo does, with our names (DQN2013CNN)
     conf = default_conf_file("fqi")
     if not conf.is_file():
         pytest.skip("hyperparams/fqi.yml does not exist yet")
@@ -210,7 +214,7 @@ def test_shipped_hyperparameters():
         assert set(entry) - ZOO_KEYS <= signature, env_id
         kwargs = {key: value for key, value in entry.items() if key not in ZOO_KEYS}
         if isinstance(kwargs.get("policy_kwargs"), str):
-            kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"])
+            kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"], vars(rl_zoo3.exp_manager))
         if env_id in envs:
             # the values are accepted (the constructor's checks), the policy kwargs build the networks
             FQI(entry["policy"], env_id, **{**kwargs, "buffer_size": 10}, device="cpu")

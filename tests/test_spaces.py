@@ -197,7 +197,7 @@ def test_supported_spaces_pass_check():
 
 
 def test_image_observation():
-    """Image observations (uint8, channel-last) go through the CnnPolicy's NatureCNN (transposed by SB3)."""
+    """Image observations (uint8, channel-last) go through the CnnPolicy's DQN2013CNN (transposed by SB3)."""
     obs_space = spaces.Box(0, 255, shape=(36, 36, 1), dtype=np.uint8)
     env = make_vec_env(lambda: SpaceEnv(obs_space, spaces.Discrete(2), ep_length=3), n_envs=2)
     model = REINFORCE(

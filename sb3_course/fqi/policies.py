@@ -12,18 +12,61 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
 from stable_baselines3.common.preprocessing import get_action_dim
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, FlattenExtractor, NatureCNN
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, FlattenExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.dqn.policies import DQNPolicy
 from torch import nn
 
 from sb3_course.common.cem import cem_maximize
+from sb3_course.common.torch_layers import DQN2013CNN, cnn_extractor_kwargs
 
 
 class FQIPolicy(DQNPolicy):
     """
-    FQI policy for ``Discrete`` actions: SB3's ``DQNPolicy`` (see it for the parameters) with FQI's two operations.
+    FQI policy for ``Discrete`` actions: SB3's ``DQNPolicy`` with FQI's two operations. As with ``NatureCNN``, the
+    Q-network has no hidden layers after a ``DQN2013CNN`` by default (``net_arch=[]``).
+
+    :param observation_space: Observation space
+    :param action_space: Action space
+    :param lr_schedule: Learning rate schedule (``lr_schedule(1)`` is the initial value)
+    :param net_arch: Hidden layers of the Q-network (default ``[64, 64]``; ``[]`` after a CNN)
+    :param activation_fn: Activation function
+    :param features_extractor_class: Features extractor
+    :param features_extractor_kwargs: Keyword arguments of the features extractor
+    :param normalize_images: Divide image observations by 255
+    :param optimizer_class: Optimizer
+    :param optimizer_kwargs: Keyword arguments of the optimizer
     """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
+        lr_schedule: Schedule,
+        net_arch: list[int] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ):
+        if net_arch is None and issubclass(features_extractor_class, DQN2013CNN):
+            net_arch = []  # DQNPolicy does this for NatureCNN only
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch=net_arch,
+            activation_fn=activation_fn,
+            features_extractor_class=features_extractor_class,
+            features_extractor_kwargs=cnn_extractor_kwargs(
+                features_extractor_class, features_extractor_kwargs, normalize_images
+            ),
+            normalize_images=normalize_images,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+        )
 
     def q_value(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
         """
@@ -53,10 +96,14 @@ class FQIPolicy(DQNPolicy):
 
 
 class CnnPolicy(FQIPolicy):
-    """FQI policy for image observations (``NatureCNN``); see ``DQNPolicy`` for the parameters."""
+    """
+    FQI policy for image observations; see :class:`FQIPolicy` for the parameters. The default features extractor is
+    ``DQN2013CNN``, the Q-network of the lectures (Mnih et al. 2013), followed by the linear layer of Q-values;
+    pass ``features_extractor_class=NatureCNN`` for the larger network of the Nature DQN (2015).
+    """
 
     def __init__(self, observation_space: spaces.Space, action_space: spaces.Discrete, lr_schedule: Schedule, **kwargs: Any):
-        kwargs.setdefault("features_extractor_class", NatureCNN)
+        kwargs.setdefault("features_extractor_class", DQN2013CNN)
         super().__init__(observation_space, action_space, lr_schedule, **kwargs)
 
 
@@ -114,7 +161,7 @@ class CEMQPolicy(BasePolicy):
             observation_space,
             action_space,
             features_extractor_class,
-            features_extractor_kwargs,
+            cnn_extractor_kwargs(features_extractor_class, features_extractor_kwargs, normalize_images),
             optimizer_class=optimizer_class,
             optimizer_kwargs=optimizer_kwargs,
             normalize_images=normalize_images,
@@ -217,10 +264,14 @@ class CEMQPolicy(BasePolicy):
 
 
 class ContinuousCnnPolicy(CEMQPolicy):
-    """CEM policy for image observations (``NatureCNN``); see :class:`CEMQPolicy` for the parameters."""
+    """
+    CEM policy for image observations; see :class:`CEMQPolicy` for the parameters. The default features extractor is
+    ``DQN2013CNN`` (Mnih et al. 2013), as for discrete actions; the critic's ``net_arch`` layers follow it, since
+    ``Q(s, a)`` must not be linear in ``a`` for its argmax to lie inside the bounds.
+    """
 
     def __init__(self, observation_space: spaces.Space, action_space: spaces.Box, lr_schedule: Schedule, **kwargs: Any):
-        kwargs.setdefault("features_extractor_class", NatureCNN)
+        kwargs.setdefault("features_extractor_class", DQN2013CNN)
         super().__init__(observation_space, action_space, lr_schedule, **kwargs)
 
 

@@ -17,11 +17,12 @@ from stable_baselines3.common.torch_layers import (
     BaseFeaturesExtractor,
     CombinedExtractor,
     FlattenExtractor,
-    NatureCNN,
     create_mlp,
 )
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
+
+from sb3_course.common.torch_layers import CNN_EXTRACTORS, DQN2013CNN, cnn_extractor_kwargs
 
 
 class REINFORCEPolicy(BasePolicy):
@@ -33,7 +34,8 @@ class REINFORCEPolicy(BasePolicy):
     :param observation_space: Observation space
     :param action_space: Action space
     :param lr_schedule: Learning rate schedule of the policy's optimizer (``lr_schedule(1)`` is the initial value)
-    :param net_arch: Hidden layers: a list (actor and critic alike) or ``dict(pi=[...], vf=[...])``
+    :param net_arch: Hidden layers: a list (actor and critic alike) or ``dict(pi=[...], vf=[...])``; default
+        ``[64, 64]``, ``[]`` after a CNN (``DQN2013CNN``, ``NatureCNN``)
     :param activation_fn: Activation function
     :param ortho_init: Orthogonal initialization, as in SB3's A2C/PPO (gain 0.01 on the action layer)
     :param log_std_init: Initial log standard deviation of the Gaussian policy (``Box`` actions)
@@ -69,13 +71,14 @@ class REINFORCEPolicy(BasePolicy):
             observation_space,
             action_space,
             features_extractor_class,
-            features_extractor_kwargs,
+            cnn_extractor_kwargs(features_extractor_class, features_extractor_kwargs, normalize_images),
             normalize_images=normalize_images,
             optimizer_class=optimizer_class,
             optimizer_kwargs=optimizer_kwargs,
         )
         if net_arch is None:
-            net_arch = [] if features_extractor_class == NatureCNN else [64, 64]
+            # a CNN's features go straight to the output layers, as in SB3's A2C/PPO
+            net_arch = [] if issubclass(features_extractor_class, CNN_EXTRACTORS) else [64, 64]
         self.net_arch = net_arch
         self.activation_fn = activation_fn
         self.ortho_init = ortho_init
@@ -204,10 +207,14 @@ MlpPolicy = REINFORCEPolicy
 
 
 class CnnPolicy(REINFORCEPolicy):
-    """REINFORCE policy for image observations: ``NatureCNN`` features (see :class:`REINFORCEPolicy` for the parameters)."""
+    """
+    REINFORCE policy for image observations (see :class:`REINFORCEPolicy` for the parameters). The default features
+    extractor is ``DQN2013CNN``, the network of Mnih et al. (2013), which is also the one of A3C (Mnih et al. 2016);
+    pass ``features_extractor_class=NatureCNN`` for the one of SB3's A2C/PPO.
+    """
 
     def __init__(self, observation_space: spaces.Space, action_space: spaces.Space, lr_schedule: Schedule, **kwargs: Any):
-        kwargs.setdefault("features_extractor_class", NatureCNN)
+        kwargs.setdefault("features_extractor_class", DQN2013CNN)
         super().__init__(observation_space, action_space, lr_schedule, **kwargs)
 
 
