@@ -23,6 +23,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.envs import IdentityEnv, IdentityEnvBox
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import KVWriter, Logger
+from stable_baselines3.common.noise import ActionNoise, NormalActionNoise, OrnsteinUhlenbeckActionNoise
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecTransposeImage
 
 from sb3_course import FQI
@@ -222,6 +223,45 @@ def test_collection_policy_epsilon_greedy_and_random(kind):
         elif collection_policy == "random":
             # uniform over [-2, 2]: spread over the whole box
             assert actions.min() < -1.5 and actions.max() > 1.5
+
+
+class ConstantNoise(ActionNoise):
+    def __init__(self, value: float) -> None:
+        super().__init__()
+        self.value = value
+
+    def __call__(self) -> np.ndarray:
+        return np.array([self.value])
+
+
+def test_action_noise_box():
+    """Box actions: the greedy (CEM) action plus the noise, in the scaled space, clipped, as SB3's TD3 does."""
+    model = FQI("MlpPolicy", ENVS["box"](), **tiny(exploration_initial_eps=0.0, exploration_final_eps=0.0))
+    model.exploration_rate = 0.0
+    observations = np.stack([model.observation_space.sample() for _ in range(3)])
+    model.n_envs = 3
+    greedy, _ = model.predict(observations, deterministic=True)
+    for value in (0.3, -5.0):
+        noisy = model._epsilon_greedy(model, observations, ConstantNoise(value))
+        expected = model.policy.unscale_action(np.clip(model.policy.scale_action(greedy) + value, -1.0, 1.0))
+        np.testing.assert_allclose(noisy, expected, atol=0.05)  # up to the CEM's own randomness
+    assert np.allclose(noisy, model.action_space.low)  # -5 in the scaled space: clipped to the lowest torque
+
+
+def test_action_noise_collects_through_the_zoo_noise():
+    """The zoo's noise objects work: OU noise with epsilon 0 collects correlated, non-greedy actions within bounds."""
+    env = ENVS["box"]()
+    noise = OrnsteinUhlenbeckActionNoise(mean=np.zeros(1), sigma=0.5 * np.ones(1))
+    model = FQI("MlpPolicy", env, action_noise=noise, **tiny(exploration_initial_eps=0.0, exploration_final_eps=0.0))
+    model.learn(200)
+    actions = model.replay_buffer.actions[: model.replay_buffer.size(), 0, 0]
+    assert np.all(np.abs(actions) <= 1.0)
+    assert np.std(actions) > 0.05
+
+
+def test_action_noise_needs_box():
+    with pytest.raises(ValueError, match=r"Invalid action_noise=.*Box"):
+        FQI("MlpPolicy", ENVS["discrete"](), action_noise=NormalActionNoise(np.zeros(1), np.ones(1)), **tiny())
 
 
 def test_exploration_schedule():

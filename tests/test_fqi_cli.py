@@ -23,7 +23,18 @@ PYTHON_M = [sys.executable, "-m", "sb3_course"]
 THREADS = ["--num-threads", "1"]
 # the shipped file's CartPole-v1 entry with a tiny budget (the run must stay a smoke test)
 TINY_PARAMS = ["train_freq:100", "n_iterations:1", "gradient_steps:20", "batch_size:32", "policy_kwargs:dict(net_arch=[16])"]
-ZOO_KEYS = {"n_timesteps", "n_envs", "policy", "normalize", "env_wrapper", "vec_env_wrapper", "frame_stack", "callback"}
+ZOO_KEYS = {
+    "n_timesteps",
+    "n_envs",
+    "policy",
+    "normalize",
+    "env_wrapper",
+    "vec_env_wrapper",
+    "frame_stack",
+    "callback",
+    "noise_type",
+    "noise_std",
+}
 TINY_CONF = """
 CartPole-v1:
   n_timesteps: 500

@@ -20,6 +20,7 @@ from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule, TrainFreq, TrainFrequencyUnit
@@ -148,6 +149,9 @@ class FQI(OffPolicyAlgorithm):
     :param exploration_fraction: fraction of entire training period over which the exploration rate is reduced
     :param exploration_initial_eps: initial value of random action probability
     :param exploration_final_eps: final value of random action probability
+    :param action_noise: Box actions only: noise added to the greedy (CEM) action in the scaled action space, as in
+        SB3's TD3 (e.g. ``OrnsteinUhlenbeckActionNoise``, or the zoo's ``noise_type`` / ``noise_std``); the
+        epsilon-greedy replacement by a uniformly random action still applies on top
     :param dataset: offline dataset: a local Minari dataset id, a ``.pkl`` replay buffer path or a ``ReplayBuffer``
     :param replay_buffer_class: Replay buffer class to use (not ``HerReplayBuffer``: FQI fits the stored transitions)
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation
@@ -190,6 +194,7 @@ class FQI(OffPolicyAlgorithm):
         exploration_fraction: float = 0.1,
         exploration_initial_eps: float = 1.0,
         exploration_final_eps: float = 0.05,
+        action_noise: ActionNoise | None = None,
         dataset: str | ReplayBuffer | None = None,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
@@ -212,6 +217,7 @@ class FQI(OffPolicyAlgorithm):
             gamma=gamma,
             train_freq=train_freq,  # type: ignore[arg-type]  # converted to steps in _setup_model
             gradient_steps=gradient_steps,
+            action_noise=action_noise,
             replay_buffer_class=replay_buffer_class,
             replay_buffer_kwargs=replay_buffer_kwargs,
             optimize_memory_usage=False,  # wrong s' at truncation (SB3 #934)
@@ -270,6 +276,9 @@ class FQI(OffPolicyAlgorithm):
 
     def _setup_model(self) -> None:
         check_spaces(self, SUPPORTED_OBSERVATION_SPACES, SUPPORTED_ACTION_SPACES)
+        if self.action_noise is not None and not isinstance(self.action_space, spaces.Box):
+            raise ValueError(f"Invalid action_noise={self.action_noise!r}: action noise needs a Box action space, "
+                             f"not {self.action_space}")  # fmt: skip
         if isinstance(self.action_space, spaces.Box):
             self.policy_class = CONTINUOUS_POLICIES.get(self.policy_class, self.policy_class)
         if isinstance(self.train_freq, int):
@@ -476,12 +485,19 @@ class FQI(OffPolicyAlgorithm):
         self.exploration_rate = self.exploration_schedule(self._current_progress_remaining)
         self.logger.record("rollout/exploration_rate", self.exploration_rate)
 
-    def _epsilon_greedy(self, actor: BaseAlgorithm, observation: Any) -> np.ndarray:
-        """Greedy actions of ``actor``, each replaced by a uniformly random one with probability ``exploration_rate``."""
+    def _epsilon_greedy(self, actor: BaseAlgorithm, observation: Any, action_noise: ActionNoise | None = None) -> np.ndarray:
+        """
+        Greedy actions of ``actor`` (plus ``action_noise``, Box actions), each replaced by a uniformly random one with
+        probability ``exploration_rate``.
+        """
         explore = np.random.rand(self.n_envs) < self.exploration_rate
+        noise = action_noise() if action_noise is not None else None  # drawn every step: OU noise is a process
         if explore.all():  # no greedy action is needed
             return np.array([self.action_space.sample() for _ in range(self.n_envs)])
         actions, _ = actor.predict(observation, deterministic=True)
+        if noise is not None:
+            # as SB3's TD3: in the scaled space, clipped to its bounds
+            actions = self.policy.unscale_action(np.clip(self.policy.scale_action(actions) + noise, -1.0, 1.0))
         for env_idx in np.flatnonzero(explore):
             actions[env_idx] = self.action_space.sample()
         return actions
@@ -496,11 +512,13 @@ class FQI(OffPolicyAlgorithm):
             self._collection_model = load_collection_model(self.collection_policy, self.device)  # type: ignore[arg-type]
         return self._collection_model
 
-    def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    def _sample_action(
+        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
         if self.collection_policy == "random" or self.num_timesteps < learning_starts:
             action = np.array([self.action_space.sample() for _ in range(n_envs)])
         else:
-            action = self._epsilon_greedy(self._collector(), self._last_obs)
+            action = self._epsilon_greedy(self._collector(), self._last_obs, action_noise)
         if isinstance(self.action_space, spaces.Box):
             # SB3's off-policy buffers store Box actions scaled to [-1, 1]
             return action, self.policy.scale_action(action)
