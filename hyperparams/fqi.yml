@@ -82,7 +82,10 @@ Pendulum-v1:
   exploration_final_eps: 0.05
   policy_kwargs: "dict(net_arch=[64, 64], cem_iterations=3, cem_population=64, cem_elite_frac=0.1, cem_initial_std=1.0)"
 
-# Not tuned: first guess
+# Checked 2026-12-13, not tuned (zoo evaluation, greedy 10 episodes every 10k steps, seeds 0-1, 50k steps): mean
+# >= 90 (the env's threshold) at 50k (94.4) and from 30k (93.9, 93.5, 93.4). Uniformly random actions never reach
+# the flag (an epsilon-greedy run saw 0 of 50 episodes succeed and learnt to stand still: return 0), so it explores
+# as the zoo's TD3 / DDPG do here: the CEM action plus Ornstein-Uhlenbeck noise (std 0.5), no epsilon-greedy.
 MountainCarContinuous-v0:
   n_timesteps: !!float 5e4
   policy: 'MlpPolicy'
@@ -93,8 +96,10 @@ MountainCarContinuous-v0:
   n_iterations: 5
   gradient_steps: 200
   gamma: 0.99
-  exploration_fraction: 0.5
-  exploration_final_eps: 0.1
+  exploration_initial_eps: 0.0
+  exploration_final_eps: 0.0
+  noise_type: 'ornstein-uhlenbeck'
+  noise_std: 0.5
   policy_kwargs: "dict(net_arch=[64, 64], cem_iterations=3, cem_population=64, cem_elite_frac=0.1, cem_initial_std=1.0)"
 
 # Not tuned, never run to the end: a first guess for Atari modelled on the zoo's dqn.yml `atari` entry (its Atari
