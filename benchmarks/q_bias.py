@@ -6,7 +6,9 @@ Does the Q-function over-estimate? ``QValueBiasCallback`` on several algorithms 
 Each run is ``sb3-course train`` with the algorithm's shipped hyperparameters (the zoo's yml for stock algorithms,
 ours for ours) plus a yml ``callback:`` entry ``sb3_course.callbacks.QValueBiasCallback`` (the public API, as a user
 writes it); the callback's one line per evaluation is parsed from the output. Bias = Q(s_t, a_t) - G_t over every
-step of greedy episodes, with G_t the discounted return actually obtained (cut at the episode's end).
+step of greedy episodes, with G_t the discounted return actually obtained: cut at the episode's end (``cut``), and,
+from a second callback on the same episodes (same eval env, same seed), completed at a time-limit truncation with
+the model's own estimate (``bootstrap_truncated=True``: ``boot``).
 """
 
 import argparse
@@ -31,7 +33,10 @@ def conf_with_callback(algo: str, env: str, args: argparse.Namespace) -> dict[st
     path = default_conf_file(algo) if algo in OUR_ALGOS else Path(rl_zoo3.__file__).parent / "hyperparams" / f"{algo}.yml"
     entry = dict(yaml.safe_load(Path(path).read_text())[env])
     callback = {"eval_freq": args.eval_freq, "n_eval_episodes": args.n_eval_episodes, "verbose": 1}
-    entry["callback"] = [{"sb3_course.callbacks.QValueBiasCallback": callback}]
+    entry["callback"] = [
+        {"sb3_course.callbacks.QValueBiasCallback": callback},
+        {"sb3_course.callbacks.QValueBiasCallback": {**callback, "bootstrap_truncated": True}},
+    ]
     return {env: entry}
 
 
@@ -47,9 +52,10 @@ def run(algo: str, seed: int, args: argparse.Namespace, folder: Path) -> dict[st
     result = subprocess.run(command, capture_output=True, text=True)
     if result.returncode != 0:
         return {"algo": algo, "seed": seed, "error": result.stderr[-2000:]}
+    lines = LINE.findall(result.stdout)  # the two callbacks print in turn at each evaluation
     evaluations = [
-        {"timesteps": int(t), "q_bias_mean": float(b), "q_bias_std": float(s), "q_mean": float(q)}
-        for t, b, s, q in LINE.findall(result.stdout)
+        {"timesteps": int(cut[0]), "q_mean": float(cut[3]), "bias_cut": float(cut[1]), "bias_boot": float(boot[1])}
+        for cut, boot in zip(lines[::2], lines[1::2], strict=True)
     ]
     return {"algo": algo, "seed": seed, "evaluations": evaluations}
 

@@ -231,8 +231,13 @@ class QValueBiasCallback(_EvaluationCallback):
 
     What the return is:
 
-    * it is **cut at the episode's end**: an episode truncated by a time limit has no reward after the cut, so the
-      bias of its late steps is positive by construction (the estimate counts rewards the return cannot have);
+    * it is **cut at the episode's end** by default: an episode truncated by a time limit has no reward after the cut,
+      so the bias of its late steps is positive by construction (the estimate counts rewards the return cannot
+      have): for episodes of length ``T`` that all hit the limit and a correct constant-reward ``Q``, the mean bias is
+      about ``r / (T (1 - gamma)^2)``, e.g. +20 on CartPole-v1 with ``gamma=0.99``. With
+      ``bootstrap_truncated=True`` the return of a truncated episode is completed with the model's own estimate at
+      its final observation (``gamma^(T - t) Q(s_T, a_T)``, ``a_T`` the greedy action), as SB3's algorithms do at
+      time-outs: the artefact is gone, but the tail is then the model's own value;
     * it is in the **training env's reward**, after its wrappers (e.g. clipped Atari rewards), and an episode is what
       the eval ``VecEnv`` calls one (with Atari's ``EpisodicLifeEnv``, a life);
     * when the training env normalizes rewards (``VecNormalize(norm_reward=True)``), the raw rewards are normalized
@@ -245,6 +250,8 @@ class QValueBiasCallback(_EvaluationCallback):
     :param deterministic: act greedily during the evaluation
     :param verbose: 0 no output, 1 one line per evaluation
     :param gamma: discount of the returns; None: the model's ``gamma``
+    :param bootstrap_truncated: complete the return of an episode truncated by a time limit with the model's
+        estimate at its final observation (default: cut it there)
     """
 
     last_q_values: np.ndarray
@@ -258,9 +265,11 @@ class QValueBiasCallback(_EvaluationCallback):
         deterministic: bool = True,
         verbose: int = 0,
         gamma: float | None = None,
+        bootstrap_truncated: bool = False,
     ):
         super().__init__(eval_freq, n_eval_episodes, eval_env, deterministic, verbose)
         self.gamma = gamma
+        self.bootstrap_truncated = bootstrap_truncated
         require(self, gamma is None or 0.0 <= gamma <= 1.0, "gamma", "None or a float in [0, 1]")
         self.last_q_bias_mean: float | None = None
         self.last_q_bias_std: float | None = None
@@ -303,8 +312,8 @@ class QValueBiasCallback(_EvaluationCallback):
         assert self._estimate is not None, "the callback is initialised when training starts"
         env = self._sync_eval_env()
         episodes = self._run_episodes(env)
-        q_values = np.concatenate([q for q, _ in episodes])
-        returns = np.concatenate([discount_cumsum(rewards, self._gamma) for _, rewards in episodes])
+        q_values = np.concatenate([q for q, _, _ in episodes])
+        returns = np.concatenate([self._returns(rewards, tail) for _, rewards, tail in episodes])
         bias = q_values - returns
         self.last_q_values, self.last_returns = q_values, returns
         self.last_q_bias_mean, self.last_q_bias_std = float(bias.mean()), float(bias.std())
@@ -312,9 +321,24 @@ class QValueBiasCallback(_EvaluationCallback):
         self.n_evaluations += 1
         return self.last_q_bias_mean
 
-    def _run_episodes(self, env: VecEnv) -> list[tuple[np.ndarray, np.ndarray]]:
+    def _returns(self, rewards: np.ndarray, tail: float) -> np.ndarray:
+        """``G_t = sum_{k >= t} gamma^(k - t) r_k + gamma^(T - t) tail`` for each step ``t`` of an episode of ``T`` steps."""
+        return discount_cumsum(rewards, self._gamma) + tail * self._gamma ** np.arange(len(rewards), 0, -1)
+
+    def _tail(self, final_observation: Any) -> float:
+        """The model's estimate at the final observation of a truncated episode, with its greedy action."""
+        assert self._estimate is not None
+        if isinstance(final_observation, dict):
+            batch: Any = {key: np.asarray(value)[None] for key, value in final_observation.items()}
+        else:
+            batch = np.asarray(final_observation)[None]
+        action, _ = self.model.predict(batch, deterministic=True)
+        return float(self._estimate(batch, action)[0])
+
+    def _run_episodes(self, env: VecEnv) -> list[tuple[np.ndarray, np.ndarray, float]]:
         """
-        :return: the estimates and the rewards (those the values were fitted on) of each step of each finished episode
+        :return: the estimates and the rewards (those the values were fitted on) of each step of each finished
+            episode, and the estimate that completes its return (0 unless ``bootstrap_truncated`` and truncated)
         """
         assert self._estimate is not None
         n_envs = env.num_envs
@@ -322,14 +346,14 @@ class QValueBiasCallback(_EvaluationCallback):
         targets = np.array([(self.n_eval_episodes + i) // n_envs for i in range(n_envs)])
         counts = np.zeros(n_envs, dtype=np.int64)
         running: list[tuple[list[float], list[float]]] = [([], []) for _ in range(n_envs)]
-        episodes: list[tuple[np.ndarray, np.ndarray]] = []
+        episodes: list[tuple[np.ndarray, np.ndarray, float]] = []
         eval_normalize, training_normalize = unwrap_vec_normalize(env), self.model.get_vec_normalize_env()
         observations = env.reset()
         states, episode_starts = None, np.ones(n_envs, dtype=bool)
         while (counts < targets).any():
             actions, states = self.model.predict(observations, states, episode_starts, self.deterministic)  # type: ignore[arg-type]
             estimates = self._estimate(observations, actions)
-            observations, rewards, dones, _ = env.step(actions)
+            observations, rewards, dones, infos = env.step(actions)
             if eval_normalize is not None:
                 rewards = eval_normalize.get_original_reward()
             if training_normalize is not None:
@@ -339,7 +363,9 @@ class QValueBiasCallback(_EvaluationCallback):
                 running[i][0].append(float(estimates[i]))
                 running[i][1].append(float(rewards[i]))
                 if dones[i]:
-                    episodes.append((np.array(running[i][0]), np.array(running[i][1])))
+                    truncated = infos[i].get("TimeLimit.truncated", False)
+                    tail = self._tail(infos[i]["terminal_observation"]) if self.bootstrap_truncated and truncated else 0.0
+                    episodes.append((np.array(running[i][0]), np.array(running[i][1]), tail))
                     running[i] = ([], [])
                     counts[i] += 1
             episode_starts = dones

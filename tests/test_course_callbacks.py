@@ -355,6 +355,23 @@ def test_q_bias_tabular_by_hand(gamma: float | None, action_start: int) -> None:
     np.testing.assert_allclose(callback.last_q_values, [10, 11, 12, 10, 11, 12])
 
 
+@pytest.mark.parametrize("bootstrap_truncated", [False, True])
+def test_q_bias_truncated_episodes(bootstrap_truncated: bool) -> None:
+    """A time limit cuts the chain after 2 steps (state 2): cut there, or completed with gamma^(T - t) Q(s_2, a*)."""
+    env = make_vec_env(
+        ChainEnv, n_envs=1, seed=0, wrapper_class=gym.wrappers.TimeLimit, wrapper_kwargs=dict(max_episode_steps=2)
+    )
+    model = QLearning("TabularPolicy", env, gamma=0.5, seed=0)
+    model.policy.q_table.data[:] = th.tensor([[s, 10.0 + s] for s in range(4)], dtype=th.float64)
+    callback = QValueBiasCallback(eval_freq=1, n_eval_episodes=2, bootstrap_truncated=bootstrap_truncated)
+    callback.init_callback(model)
+    callback.evaluate()
+    tail = 12.0 if bootstrap_truncated else 0.0  # Q(2, second action), the greedy one
+    returns = np.array([1 + 0.5 * 1 + 0.25 * tail, 1 + 0.5 * tail])
+    np.testing.assert_allclose(callback.last_returns, np.tile(returns, 2))
+    assert callback.last_q_bias_mean == pytest.approx(np.mean([10, 11] - returns), abs=1e-12)
+
+
 def test_q_bias_dqn_every_eval_freq_steps(tmp_path: Path) -> None:
     env = make_vec_env("CartPole-v1", n_envs=2, seed=0)
     # no gradient step (learning_starts), a linear Q-network set by hand: Q(s, .) = W s + b
