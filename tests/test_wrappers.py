@@ -227,19 +227,21 @@ def test_zoo_wrapper_with_kwargs():
 
 # ------------------------------------------------------------------------------------------ the launcher
 
-ZOO_CONF = """
-Pendulum-v1:
-  env_wrapper:
-    - sb3_course.wrappers.DiscretizeAction: {n_bins: 5}
-  n_timesteps: 300
-  policy: 'MlpPolicy'
-  learning_starts: 100
-  buffer_size: 1000
-  batch_size: 32
-  train_freq: 4
-  target_update_interval: 100
-  policy_kwargs: "dict(net_arch=[16])"
+# a DQN entry of a zoo yml, without its env_wrapper
+ZOO_ENTRY = """
+n_timesteps: 300
+policy: 'MlpPolicy'
+learning_starts: 100
+buffer_size: 1000
+batch_size: 32
+train_freq: 4
+target_update_interval: 100
+policy_kwargs: "dict(net_arch=[16])"
 """
+ZOO_CASES = {
+    "discretize": ("Pendulum-v1", {"sb3_course.wrappers.DiscretizeAction": {"n_bins": 5}}, "action_space", spaces.Discrete(5)),
+    "one-hot": ("FrozenLake-v1", "sb3_course.wrappers.OneHotObservation", "observation_space", spaces.Box(0, 1, (16,))),
+}
 
 
 def _run(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
@@ -251,15 +253,17 @@ def _run(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
     return proc
 
 
-def test_env_wrapper_from_a_zoo_yml(tmp_path: Path):
+@pytest.mark.parametrize("case", list(ZOO_CASES))
+def test_env_wrapper_from_a_zoo_yml(tmp_path: Path, case: str):
+    env_id, wrapper, space_name, space = ZOO_CASES[case]
     conf = tmp_path / "dqn.yml"
-    conf.write_text(ZOO_CONF)
-    common = ["--algo", "dqn", "--env", "Pendulum-v1", "-f", str(tmp_path / "logs")]
+    conf.write_text(yaml.safe_dump({env_id: {**yaml.safe_load(ZOO_ENTRY), "env_wrapper": [wrapper]}}))
+    common = ["--algo", "dqn", "--env", env_id, "-f", str(tmp_path / "logs")]
     _run(["train", *common, "-n", "300", "--conf-file", str(conf), "--seed", "0", "--num-threads", "1"], tmp_path)
-    run_dir = tmp_path / "logs" / "dqn" / "Pendulum-v1_1"
-    config = yaml.load((run_dir / "Pendulum-v1" / "config.yml").read_text(), Loader=yaml.UnsafeLoader)
-    assert dict(config)["env_wrapper"] == [{"sb3_course.wrappers.DiscretizeAction": {"n_bins": 5}}]
-    model = DQN.load(run_dir / "Pendulum-v1.zip", device="cpu", buffer_size=1)
-    assert model.action_space == spaces.Discrete(5)
+    run_dir = tmp_path / "logs" / "dqn" / f"{env_id}_1"
+    config = yaml.load((run_dir / env_id / "config.yml").read_text(), Loader=yaml.UnsafeLoader)
+    assert dict(config)["env_wrapper"] == [wrapper]
+    model = DQN.load(run_dir / f"{env_id}.zip", device="cpu", buffer_size=1)
+    assert getattr(model, space_name) == space
     # enjoy re-creates the wrapped env from the saved config
     _run(["enjoy", *common, "--exp-id", "1", "-n", "20", "--no-render", "--num-threads", "1"], tmp_path)
