@@ -1,0 +1,15 @@
+# the zoo's ppo.yml CartPole-v1 entry, plus the recorder
+CartPole-v1:
+  n_envs: 8
+  n_timesteps: !!float 1e5
+  policy: 'MlpPolicy'
+  n_steps: 32
+  batch_size: 256
+  gae_lambda: 0.8
+  gamma: 0.98
+  n_epochs: 20
+  ent_coef: 0.0
+  learning_rate: lin_0.001
+  clip_range: lin_0.2
+  callback:
+    - sb3_course.callbacks.DatasetRecorderCallback: {dataset_id: cartpole/ppo-v0}
