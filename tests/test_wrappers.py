@@ -177,6 +177,7 @@ ALGOS: dict[str, tuple[type[BaseAlgorithm], dict[str, Any]]] = {
 SAVE_LOAD_CASES = [
     ("dqn", "pendulum-grid"),
     ("fqi", "pendulum-grid"),
+    ("dqn", "mountain-car-actions"),
     ("fqi", "mountain-car-actions"),
     ("dqn", "frozen-lake-one-hot"),
     ("fqi", "frozen-lake-one-hot"),
