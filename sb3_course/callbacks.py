@@ -36,7 +36,7 @@ from stable_baselines3 import DQN
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.policies import ActorCriticPolicy, ContinuousCritic
 from stable_baselines3.common.vec_env import (
     DummyVecEnv,
     VecEnv,
@@ -168,7 +168,7 @@ def _state_value_estimator(model: BaseAlgorithm) -> Estimator | None:
 
 
 def _action_value_estimator(model: BaseAlgorithm) -> Estimator | None:
-    """``Q(s, a)`` of the value-based models (DQN, QR-DQN, FQI, tabular), None for other models."""
+    """``Q(s, a)`` of the value-based models (DQN, QR-DQN, FQI, tabular) and of SAC / TD3 / DDPG, None for others."""
     if isinstance(model, TabularAlgorithm):
         action_start = model.policy.action_start
         return lambda obs, actions: _taken(model.q_values(obs), actions, action_start)
@@ -188,6 +188,16 @@ def _action_value_estimator(model: BaseAlgorithm) -> Estimator | None:
         return critic
     if isinstance(model, FQI):
         return lambda obs, actions: _taken(model.q_values(obs), actions)
+    critics = getattr(model, "critic", None)
+    if isinstance(critics, ContinuousCritic) and isinstance(model.action_space, spaces.Box):
+
+        def twin_critics(obs: Any, actions: np.ndarray) -> np.ndarray:
+            # SAC / TD3 / DDPG: the critics take the actions scaled to [-1, 1]; the min is what their targets use
+            scaled = th.as_tensor(policy.scale_action(np.asarray(actions)), device=model.device, dtype=th.float32)
+            with th.no_grad():
+                return th.cat(critics(tensor(obs), scaled), dim=1).min(dim=1).values.cpu().numpy()
+
+        return twin_critics
     if isinstance(model, QRDQN):
 
         def quantiles(obs: Any, actions: np.ndarray) -> np.ndarray:
@@ -219,6 +229,8 @@ class QValueBiasCallback(_EvaluationCallback):
     The estimates, by model:
 
     * stock ``DQN``: ``q_net(s)[a]``; QR-DQN (sb3-contrib): the mean of the quantiles of ``a``;
+    * stock ``SAC``, ``TD3``, ``DDPG``: the minimum over their critics ``Q_i(s, a)`` (``a`` scaled to ``[-1, 1]``),
+      the estimate their targets use (DDPG has one critic);
     * :class:`sb3_course.FQI`: ``q_values(s)[a]`` (Discrete actions), the critic ``Q(s, a)`` of the action scaled to
       ``[-1, 1]`` (Box actions);
     * the tabular models (:class:`sb3_course.QLearning`, ``SARSA``, ``ExpectedSARSA``): the table's ``Q(s, a)``;
@@ -282,8 +294,9 @@ class QValueBiasCallback(_EvaluationCallback):
         estimate = _action_value_estimator(self.model) or _state_value_estimator(self.model)
         if estimate is None:
             raise ValueError(f"QValueBiasCallback does not support {type(self.model).__name__}: supported are DQN, "
-                             "QR-DQN, FQI and the tabular QLearning/SARSA/ExpectedSARSA (Q(s, a)), and actor-critic "
-                             "models with a state-value critic: A2C, PPO, REINFORCE with baseline='value' (V(s))")  # fmt: skip
+                             "QR-DQN, FQI, SAC, TD3, DDPG and the tabular QLearning/SARSA/ExpectedSARSA (Q(s, a)), and "
+                             "actor-critic models with a state-value critic: A2C, PPO, REINFORCE with baseline='value' "
+                             "(V(s))")  # fmt: skip
         model_gamma = getattr(self.model, "gamma", None)
         if self.gamma is None and model_gamma is None:
             raise ValueError(f"{type(self.model).__name__} has no gamma: give QValueBiasCallback(gamma=...)")

@@ -19,8 +19,9 @@ import pytest
 import torch as th
 import yaml
 from gymnasium import spaces
-from sb3_contrib import ARS, QRDQN
-from stable_baselines3 import A2C, DQN, PPO, SAC
+from sb3_contrib import ARS, QRDQN, TQC
+from stable_baselines3 import A2C, DDPG, DQN, PPO, SAC, TD3
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.env_util import make_atari_env, make_vec_env
 from stable_baselines3.common.logger import configure
@@ -463,10 +464,27 @@ def test_q_bias_reinforce_value_baseline_and_unsupported_models() -> None:
     assert np.isfinite(callback.evaluate())
     for model, name in [
         (REINFORCE("MlpPolicy", "CartPole-v1", baseline="mean", seed=0), "REINFORCE"),
-        (SAC("MlpPolicy", "Pendulum-v1", buffer_size=100, seed=0), "SAC"),
+        (TQC("MlpPolicy", "Pendulum-v1", buffer_size=100, seed=0), "TQC"),
     ]:
         with pytest.raises(ValueError, match=rf"does not support {name}: supported are DQN, QR-DQN, FQI"):
             model.learn(10, callback=QValueBiasCallback(eval_freq=5))
+
+
+@pytest.mark.parametrize("algo_class", [SAC, TD3, DDPG])
+def test_q_bias_continuous_critics_use_the_min(algo_class: type[BaseAlgorithm]) -> None:
+    """SAC / TD3 / DDPG: the smallest critic, of the action scaled to [-1, 1] (the critics here see only the action)."""
+    model = algo_class("MlpPolicy", "Pendulum-v1", buffer_size=100, seed=0, policy_kwargs=dict(net_arch=[]))
+    n_critics = len(model.critic.q_networks)
+    # Q_i(s, a) = c_i + 4 * scaled(a): the observation weights are zero; Pendulum's torques are in [-2, 2]
+    for i, q_network in enumerate(model.critic.q_networks):
+        set_linear(q_network[0], [0.0, 0.0, 0.0, 4.0], [3.0 + 2.0 * i])
+    eval_env = logged_env("Pendulum-v1", seed=0, max_episode_steps=20)
+    callback = QValueBiasCallback(eval_freq=1, n_eval_episodes=2, eval_env=eval_env)
+    callback.init_callback(model)
+    callback.evaluate()
+    episodes = step_log(eval_env).finished()
+    assert_bias(callback, expected_bias(episodes, lambda obs, action: 3.0 + 4.0 * float(action[0]) / 2.0), rel=1e-4)
+    assert n_critics == (1 if algo_class is DDPG else 2)
 
 
 def test_q_bias_compares_with_the_normalized_reward() -> None:
