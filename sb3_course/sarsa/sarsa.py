@@ -4,16 +4,13 @@ Tabular SARSA (Rummery & Niranjan, 1994; named by Sutton, 1996), Sutton & Barto 
 Paper: https://www.researchgate.net/publication/2500611_On-Line_Q-Learning_Using_Connectionist_Systems
 """
 
-from typing import Any, ClassVar, TypeVar
+from typing import TypeVar
 
 import numpy as np
-import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import MaybeCallback
 
 from sb3_course.common.tabular import TabularAlgorithm
-from sb3_course.sarsa.policies import TabularPolicy
 
 SelfSARSA = TypeVar("SelfSARSA", bound="SARSA")
 
@@ -51,44 +48,10 @@ class SARSA(TabularAlgorithm):
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"TabularPolicy": TabularPolicy}
-
-    def __init__(
-        self,
-        policy: str | type[TabularPolicy],
-        env: GymEnv | str,
-        learning_rate: float | Schedule = 0.1,
-        gamma: float = 0.99,
-        exploration_fraction: float = 0.1,
-        exploration_initial_eps: float = 1.0,
-        exploration_final_eps: float = 0.05,
-        stats_window_size: int = 100,
-        tensorboard_log: str | None = None,
-        policy_kwargs: dict[str, Any] | None = None,
-        verbose: int = 0,
-        seed: int | None = None,
-        device: th.device | str = "cpu",
-        _init_setup_model: bool = True,
-    ):
-        # a' of every env, drawn by the last update in the states _next_states (None: draw fresh actions)
-        self._next_actions: np.ndarray | None = None
-        self._next_states: np.ndarray | None = None
-        super().__init__(
-            policy,
-            env,
-            learning_rate=learning_rate,
-            gamma=gamma,
-            exploration_fraction=exploration_fraction,
-            exploration_initial_eps=exploration_initial_eps,
-            exploration_final_eps=exploration_final_eps,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            policy_kwargs=policy_kwargs,
-            verbose=verbose,
-            seed=seed,
-            device=device,
-            _init_setup_model=_init_setup_model,
-        )
+    # the constructor and "TabularPolicy" alias are TabularAlgorithm's. a' of every env, drawn by the last update in
+    # the states _next_states (None: draw fresh actions)
+    _next_actions: np.ndarray | None = None
+    _next_states: np.ndarray | None = None
 
     def _setup_learn(
         self,
