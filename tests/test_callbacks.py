@@ -5,6 +5,7 @@ import os
 import gymnasium as gym
 import numpy as np
 import pytest
+from helpers import StopAfter
 from stable_baselines3.common.callbacks import (
     BaseCallback,
     CallbackList,
@@ -29,18 +30,6 @@ def make_model(n_envs: int = 1, **kwargs) -> REINFORCE:
         make_vec_env(ENV_ID, n_envs=n_envs, seed=0),
         **{"n_episodes": 2, "policy_kwargs": dict(net_arch=[16]), "device": "cpu", "seed": 0, **kwargs},
     )
-
-
-class StopAfter(BaseCallback):
-    def __init__(self, n_calls: int):
-        super().__init__()
-        self.stop_at = n_calls
-        self.calls_after_stop = 0
-
-    def _on_step(self) -> bool:
-        if self.n_calls > self.stop_at:
-            self.calls_after_stop += 1
-        return self.n_calls < self.stop_at
 
 
 @pytest.mark.parametrize("n_envs", [1, 2])

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
+from helpers import CaptureWriter, StopAfter
 from stable_baselines3 import DQN, PPO, TD3
 from stable_baselines3.common.callbacks import (
     BaseCallback,
@@ -22,7 +23,7 @@ from stable_baselines3.common.callbacks import (
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.envs import IdentityEnv, IdentityEnvBox
 from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.logger import KVWriter, Logger
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.noise import ActionNoise, NormalActionNoise, OrnsteinUhlenbeckActionNoise
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecTransposeImage
 
@@ -50,21 +51,8 @@ def tiny(**kwargs: Any) -> dict[str, Any]:
     return {**TINY, **kwargs}
 
 
-class Recorder(KVWriter):
-    """Keeps every dump of the logger."""
-
-    def __init__(self) -> None:
-        self.dumps: list[dict[str, Any]] = []
-
-    def write(self, key_values: dict[str, Any], key_excluded: dict[str, Any], step: int = 0) -> None:
-        self.dumps.append(dict(key_values))
-
-    def close(self) -> None:
-        pass
-
-
 def learn_logged(model: FQI, total_timesteps: int, callback: BaseCallback | None = None) -> dict[str, list[Any]]:
-    recorder = Recorder()
+    recorder = CaptureWriter()
     model.set_logger(Logger(folder=None, output_formats=[recorder]))
     model.learn(total_timesteps, callback=callback, log_interval=1)
     model.logger.dump(model.num_timesteps)  # what was recorded after the last dump
@@ -571,18 +559,6 @@ def test_unsupported_observation_space():
 
 
 # ---- callbacks ------------------------------------------------------------------------------------------------------
-
-
-class StopAfter(BaseCallback):
-    def __init__(self, n_calls: int):
-        super().__init__()
-        self.stop_at = n_calls
-        self.calls_after_stop = 0
-
-    def _on_step(self) -> bool:
-        if self.n_calls > self.stop_at:
-            self.calls_after_stop += 1
-        return self.n_calls < self.stop_at
 
 
 @pytest.mark.parametrize("n_envs", [1, 2])

@@ -13,6 +13,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
+from helpers import StopAfter
 from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
@@ -156,18 +157,6 @@ def test_offline_dict_observations():
     model.learn(10)
     assert env.n_steps == 0 and model._n_updates == 10
     assert np.isfinite(model.logger.name_to_value["train/target_mean"])
-
-
-class StopAfter(BaseCallback):
-    def __init__(self, n_calls: int):
-        super().__init__()
-        self.stop_at = n_calls
-        self.calls_after_stop = 0
-
-    def _on_step(self) -> bool:
-        if self.n_calls > self.stop_at:
-            self.calls_after_stop += 1
-        return self.n_calls < self.stop_at
 
 
 @pytest.mark.parametrize("stop_at", [1, 7, 20, 33])

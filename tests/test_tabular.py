@@ -19,6 +19,7 @@ import pytest
 import torch as th
 import yaml
 from gymnasium import spaces
+from helpers import CaptureWriter, StopAfter
 from stable_baselines3.common.callbacks import (
     BaseCallback,
     CheckpointCallback,
@@ -26,7 +27,7 @@ from stable_baselines3.common.callbacks import (
     StopTrainingOnRewardThreshold,
 )
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.logger import KVWriter, Logger
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
@@ -92,19 +93,6 @@ class ShiftedSpacesEnv(gym.Env):
         reward = float(self.s == 11 and action == -1)
         self.s = int(self.np_random.integers(10, 13))
         return self.s, reward, False, False, {}
-
-
-class CaptureWriter(KVWriter):
-    """Keeps every dump of the logger."""
-
-    def __init__(self):
-        self.dumps: list[dict[str, Any]] = []
-
-    def write(self, key_values: dict[str, Any], key_excluded: dict[str, Any], step: int = 0) -> None:
-        self.dumps.append(dict(key_values))
-
-    def close(self) -> None:
-        pass
 
 
 class Recorder(BaseCallback):
@@ -463,18 +451,6 @@ def test_tabular_policy_rejects_other_spaces():
 
 
 # --------------------------------------------------------------------------------------------------- callbacks
-
-
-class StopAfter(BaseCallback):
-    def __init__(self, n_calls: int):
-        super().__init__()
-        self.stop_at = n_calls
-        self.calls_after_stop = 0
-
-    def _on_step(self) -> bool:
-        if self.n_calls > self.stop_at:
-            self.calls_after_stop += 1
-        return self.n_calls < self.stop_at
 
 
 @pytest.mark.parametrize("algo", ALGOS)
