@@ -47,7 +47,7 @@ from stable_baselines3.common.vec_env import (
     unwrap_vec_normalize,
 )
 
-from sb3_course.common.checks import require
+from sb3_course.common.checks import require, require_positive_int
 from sb3_course.common.eval_env import (
     first_env_spec,
     make_eval_env_like,
@@ -61,10 +61,6 @@ from sb3_course.fqi.policies import CEMQPolicy
 from sb3_course.reinforce.policies import REINFORCEPolicy
 
 __all__ = ["DatasetRecorderCallback", "QValueBiasCallback", "SolvedCallback", "make_eval_env_like"]
-
-
-def _is_positive_int(value: Any) -> bool:
-    return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and bool(value >= 1)
 
 
 # ---- evaluation callbacks -------------------------------------------------------------------------------------------
@@ -98,7 +94,7 @@ class _EvaluationCallback(BaseCallback):
         self.n_eval_episodes = n_eval_episodes
         self.deterministic = deterministic
         for name in ("eval_freq", "n_eval_episodes"):
-            require(self, _is_positive_int(getattr(self, name)), name, "an integer >= 1")
+            require_positive_int(self, name)
         if eval_env is not None and not isinstance(eval_env, (gym.Env, VecEnv)):
             raise ValueError(f"Invalid eval_env={eval_env!r}: expected a gym.Env, a VecEnv or None")
         if isinstance(eval_env, gym.Env):
@@ -579,7 +575,7 @@ class DatasetRecorderCallback(BaseCallback):
             raise ValueError(
                 f"Invalid dataset_id={dataset_id!r}: expected '(namespace/)name-vN', e.g. 'cartpole/ppo-v0'"
             ) from error
-        require(self, _is_positive_int(flush_every), "flush_every", "an integer >= 1")
+        require_positive_int(self, "flush_every")
         self.algorithm_name = algorithm_name
         self.metadata = dict(author=author, author_email=author_email, code_permalink=code_permalink)
         self.description = description

@@ -1,5 +1,7 @@
 """Checks of hyperparameters, with errors that name the bad value and what is accepted."""
 
+import numpy as np
+
 
 def require(model: object, condition: bool, name: str, accepted: str) -> None:
     """
@@ -11,3 +13,13 @@ def require(model: object, condition: bool, name: str, accepted: str) -> None:
     """
     if not condition:
         raise ValueError(f"Invalid {name}={getattr(model, name)!r}: expected {accepted}")
+
+
+def is_positive_int(value: object) -> bool:
+    """Whether ``value`` is an integer >= 1: a Python or numpy integer, not a bool."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and bool(value >= 1)
+
+
+def require_positive_int(model: object, name: str) -> None:
+    """:raises ValueError: unless the hyperparameter ``name`` of ``model`` is an integer >= 1 (see :func:`require`)"""
+    require(model, is_positive_int(getattr(model, name)), name, "an integer >= 1")

@@ -29,6 +29,7 @@ from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 from torch.nn import functional as F
 
 from sb3_course.common.checks import require as require_hyperparameter
+from sb3_course.common.checks import require_positive_int
 from sb3_course.common.datasets import load_dataset
 from sb3_course.common.spaces import check_spaces
 from sb3_course.fqi.policies import CONTINUOUS_POLICIES, CEMQPolicy, CnnPolicy, FQIPolicy, MlpPolicy, MultiInputPolicy
@@ -256,9 +257,8 @@ class FQI(OffPolicyAlgorithm):
 
     def _check_hyperparameters(self) -> None:
         require = partial(require_hyperparameter, self)
-        require(isinstance(self.n_iterations, int) and self.n_iterations >= 1, "n_iterations", "an integer >= 1")
-        require(isinstance(self.gradient_steps, int) and self.gradient_steps >= 1, "gradient_steps", "an integer >= 1")
-        require(isinstance(self.batch_size, int) and self.batch_size >= 1, "batch_size", "an integer >= 1")
+        for name in ("n_iterations", "gradient_steps", "batch_size"):
+            require_positive_int(self, name)
         require(self.loss in LOSSES, "loss", f"one of {LOSSES}")
         require(0.0 <= self.gamma <= 1.0, "gamma", "a float in [0, 1]")
         require(self.max_grad_norm > 0, "max_grad_norm", "a float > 0")

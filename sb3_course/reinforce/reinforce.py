@@ -21,6 +21,7 @@ from stable_baselines3.common.utils import FloatSchedule, obs_as_tensor, update_
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_course.common.checks import require as require_hyperparameter
+from sb3_course.common.checks import require_positive_int
 from sb3_course.common.episodes import Episode, EpisodeBuffer
 from sb3_course.common.returns import monte_carlo_returns
 from sb3_course.common.spaces import check_spaces
@@ -191,11 +192,11 @@ class REINFORCE(OnPolicyAlgorithm):
 
     def _check_hyperparameters(self) -> None:
         require = partial(require_hyperparameter, self)
-        require(isinstance(self.n_episodes, int) and self.n_episodes >= 1, "n_episodes", "an integer >= 1")
+        require_positive_int(self, "n_episodes")
         require(0.0 <= self.gamma <= 1.0, "gamma", "a float in [0, 1]")
         require(self.baseline in BASELINES, "baseline", f"one of {BASELINES}")
         require(0.0 <= self.baseline_decay < 1.0, "baseline_decay", "a float in [0, 1)")
-        require(isinstance(self.n_value_epochs, int) and self.n_value_epochs >= 1, "n_value_epochs", "an integer >= 1")
+        require_positive_int(self, "n_value_epochs")
         require(self.value_batch_size is None or self.value_batch_size >= 1, "value_batch_size", "None or an integer >= 1")
         require(bool(np.isfinite(self.ent_coef)), "ent_coef", "a finite float")
         require(self.max_grad_norm is None or self.max_grad_norm > 0, "max_grad_norm", "None or a float > 0")
