@@ -625,13 +625,17 @@ class DatasetRecorderCallback(BaseCallback):
         # on-policy: the Box actions clipped (or unscaled) to the bounds; off-policy: `actions` is unscaled
         return self.locals["clipped_actions"] if "clipped_actions" in self.locals else self.locals["actions"]
 
-    def _on_step(self) -> bool:
+    def _check_locals(self) -> None:
         missing = [key for key in ("new_obs", "rewards", "dones", "infos", "actions") if key not in self.locals]
         if missing:
             raise ValueError(
                 f"DatasetRecorderCallback needs the per-step locals of a collection loop (missing: {', '.join(missing)}); "
                 f"{type(self.model).__name__} does not fire the callback that way"
             )
+
+    def _on_step(self) -> bool:
+        if self.n_calls == 1:  # the locals are those of the same loop at every step
+            self._check_locals()
         new_obs, rewards = self.locals["new_obs"], self.locals["rewards"]
         dones, infos = self.locals["dones"], self.locals["infos"]
         if self._normalize is not None:

@@ -32,8 +32,8 @@ class DQN2013CNN(BaseFeaturesExtractor):
     forward pass, so any image of at least 20x20 pixels works. With SB3's own policies pass ``net_arch=[]`` as well
     (the 2013 Q-network has no hidden layer after the 256 units): they drop their default ``[64, 64]`` for
     ``NatureCNN`` only; our ``CnnPolicy`` defaults do it for both. Likewise, with ``normalize_images=False`` SB3
-    passes ``normalized_image=True`` to ``NatureCNN`` only: our policies pass it to ``DQN2013CNN`` too, with SB3's
-    give it in ``features_extractor_kwargs``.
+    passes ``normalized_image=True`` to ``NatureCNN`` only: our policies pass it to ``DQN2013CNN`` too; with SB3's
+    own policies, give it in ``features_extractor_kwargs``.
 
     :param observation_space: The observation space of the environment (an image ``Box``, channel-first)
     :param features_dim: Number of features extracted (units of the fully connected layer)
