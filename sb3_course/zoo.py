@@ -177,8 +177,13 @@ class ZooAlgo:
         """
         :return: the algorithm class
         """
-        module_name, class_name = self.class_path.split(":")
-        return getattr(importlib.import_module(module_name), class_name)
+        return _import(self.class_path)
+
+
+def _import(path: str) -> Any:
+    """:return: the object at ``"module:name"``, imported now (our modules are imported lazily)"""
+    module_name, name = path.split(":")
+    return getattr(importlib.import_module(module_name), name)
 
 
 # The zoo's --algo name of each of our algorithms: one line each
@@ -229,8 +234,7 @@ def register_with_zoo() -> None:
     for module_name in _ZOO_EVAL_MODULES:
         module = importlib.import_module(module_name)
         for name, path in ZOO_NAMES.items():
-            module_path, attribute = path.split(":")
-            setattr(module, name, getattr(importlib.import_module(module_path), attribute))
+            setattr(module, name, _import(path))
 
 
 def default_conf_file(algo: str) -> Path:
