@@ -13,15 +13,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from sb3_course.common.checks import is_integer
+
 __all__ = ["DiscretizeAction", "OneHotObservation"]
 
 
 def _env_name(env: gym.Env) -> str:
     return env.spec.id if env.spec is not None else str(env)
-
-
-def _is_integer(value: Any) -> bool:
-    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
 
 
 class OneHotObservation(gym.ObservationWrapper[np.ndarray, Any, Any], gym.utils.RecordConstructorArgs):
@@ -81,7 +79,7 @@ class DiscretizeAction(gym.ActionWrapper[Any, Any, np.ndarray], gym.utils.Record
             raise ValueError(f"Give either n_bins or actions to DiscretizeAction, not both (n_bins={n_bins!r})")
         points = self._grid(box, 5 if n_bins is None else n_bins) if actions is None else self._check_actions(box, actions)
         # recorded as plain numbers and lists, not numpy values: the spec stays JSON
-        recorded_bins = None if n_bins is None else int(n_bins) if _is_integer(n_bins) else [int(n) for n in n_bins]  # type: ignore[arg-type, union-attr]
+        recorded_bins = None if n_bins is None else int(n_bins) if is_integer(n_bins) else [int(n) for n in n_bins]  # type: ignore[arg-type, union-attr]
         recorded_actions = None if actions is None else np.asarray(actions, dtype=np.float64).tolist()
         gym.utils.RecordConstructorArgs.__init__(self, n_bins=recorded_bins, actions=recorded_actions)
         gym.ActionWrapper.__init__(self, env)
@@ -99,13 +97,13 @@ class DiscretizeAction(gym.ActionWrapper[Any, Any, np.ndarray], gym.utils.Record
             raise ValueError(f"DiscretizeAction's grid needs a floating-point Box, got {box}: give the points in actions")
         n_dims = low.size
         per_dim: list[Any]
-        if _is_integer(n_bins):
+        if is_integer(n_bins):
             per_dim = [n_bins] * n_dims
         elif isinstance(n_bins, (Sequence, np.ndarray)) and not isinstance(n_bins, str):
             per_dim = list(n_bins)
         else:
             per_dim = []
-        if len(per_dim) != n_dims or not all(_is_integer(n) and n >= 2 for n in per_dim):
+        if len(per_dim) != n_dims or not all(is_integer(n) and n >= 2 for n in per_dim):
             raise ValueError(
                 f"Invalid n_bins={n_bins!r}: expected an integer >= 2, or a list of integers >= 2 with one per dimension "
                 f"of {box} ({n_dims}); a grid includes both bounds"
@@ -140,6 +138,6 @@ class DiscretizeAction(gym.ActionWrapper[Any, Any, np.ndarray], gym.utils.Record
         :return: the point ``actions[i]`` of the wrapped env's Box (a fresh array)
         """
         index: Any = np.asarray(action).item() if np.size(action) == 1 else None
-        if not _is_integer(index) or not 0 <= index < len(self.actions):
+        if not is_integer(index) or not 0 <= index < len(self.actions):
             raise ValueError(f"Invalid action {action!r}: expected an integer in [0, {len(self.actions)})")
         return self.actions[index].copy()

@@ -15,9 +15,14 @@ def require(model: object, condition: bool, name: str, accepted: str) -> None:
         raise ValueError(f"Invalid {name}={getattr(model, name)!r}: expected {accepted}")
 
 
+def is_integer(value: object) -> bool:
+    """Whether ``value`` is an integer: a Python or numpy integer, not a bool."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+
 def is_positive_int(value: object) -> bool:
-    """Whether ``value`` is an integer >= 1: a Python or numpy integer, not a bool."""
-    return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and bool(value >= 1)
+    """Whether ``value`` is an integer >= 1 (see :func:`is_integer`)."""
+    return is_integer(value) and bool(value >= 1)  # type: ignore[operator]
 
 
 def require_positive_int(model: object, name: str) -> None:
