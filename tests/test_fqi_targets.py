@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
+from helpers import FlattenBatchNormDropoutExtractor, NeverEndingEnv
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.preprocessing import get_flattened_obs_dim
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
 from sb3_course import FQI
@@ -340,20 +339,9 @@ def test_truncation_bootstraps_infinite_horizon(double_q):
     gamma = 0.5, within 0.01 (treating the cuts as terminal would give 1 / (1 - 0.5 * 0.8) = 1.67).
     """
 
-    class Forever(gym.Env):
-        observation_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
-        action_space = spaces.Discrete(2)
-
-        def reset(self, *, seed=None, options=None):
-            super().reset(seed=seed)
-            return np.zeros(1, dtype=np.float32), {}
-
-        def step(self, action):
-            return np.zeros(1, dtype=np.float32), 1.0, False, False, {}
-
     model = FQI(
         "MlpPolicy",
-        gym.wrappers.TimeLimit(Forever(), max_episode_steps=5),
+        gym.wrappers.TimeLimit(NeverEndingEnv(), max_episode_steps=5),
         gamma=0.5,
         learning_rate=0.05,
         train_freq=50,
@@ -371,21 +359,6 @@ def test_truncation_bootstraps_infinite_horizon(double_q):
     assert buffer.timeouts[: buffer.size()].sum() == 20 and buffer.dones[: buffer.size()].sum() == 20
     np.testing.assert_allclose(model.q_values(np.zeros((1, 1), dtype=np.float32)), [[2.0, 2.0]], atol=0.01)
     assert model.logger.name_to_value["train/target_mean"] == pytest.approx(2.0, abs=0.01)
-
-
-class FlattenBatchNormDropoutExtractor(BaseFeaturesExtractor):
-    """SB3's test extractor (flatten, batch norm, dropout) that records (training, grad enabled, batch size) per call."""
-
-    def __init__(self, observation_space: spaces.Space):
-        super().__init__(observation_space, get_flattened_obs_dim(observation_space))
-        self.flatten = nn.Flatten()
-        self.batch_norm = nn.BatchNorm1d(self._features_dim)
-        self.dropout = nn.Dropout(0.5)
-        self.calls: list[tuple[bool, bool, int]] = []
-
-    def forward(self, observations: th.Tensor) -> th.Tensor:
-        self.calls.append((self.training, th.is_grad_enabled(), len(observations)))
-        return self.dropout(self.batch_norm(self.flatten(observations)))
 
 
 def batch_norm_model(kind: str, **kwargs) -> FQI:

@@ -6,6 +6,7 @@ import pytest
 import torch as th
 from gymnasium import spaces
 from gymnasium.wrappers import TimeLimit
+from helpers import NeverEndingEnv
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_course import REINFORCE
@@ -31,20 +32,6 @@ class ChainEnv(gym.Env):
         reward = self.rewards[self.t]
         self.t += 1
         return np.array([self.t], dtype=np.float32), reward, self.t == len(self.rewards), False, {}
-
-
-class NeverEndingEnv(gym.Env):
-    """Reward 1 forever, constant observation: V(s) = 1 / (1 - gamma) for an infinite horizon."""
-
-    observation_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
-    action_space = spaces.Discrete(2)
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        return np.zeros(1, dtype=np.float32), {}
-
-    def step(self, action):
-        return np.zeros(1, dtype=np.float32), 1.0, False, False, {}
 
 
 def chain_episode(terminated: bool) -> Episode:

@@ -4,30 +4,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from gymnasium import spaces
+from helpers import FlattenBatchNormDropoutExtractor
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.preprocessing import get_flattened_obs_dim
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
-from torch import nn
 
 from sb3_course import REINFORCE
-
-
-class FlattenBatchNormDropoutExtractor(BaseFeaturesExtractor):
-    """SB3's test extractor (flatten, batch norm, dropout) that also records the mode of each of its calls."""
-
-    def __init__(self, observation_space: spaces.Space):
-        super().__init__(observation_space, get_flattened_obs_dim(observation_space))
-        self.flatten = nn.Flatten()
-        self.batch_norm = nn.BatchNorm1d(self._features_dim)
-        self.dropout = nn.Dropout(0.5)
-        # (training, grad enabled, batch size) of every forward
-        self.calls: list[tuple[bool, bool, int]] = []
-
-    def forward(self, observations: th.Tensor) -> th.Tensor:
-        self.calls.append((self.training, th.is_grad_enabled(), len(observations)))
-        return self.dropout(self.batch_norm(self.flatten(observations)))
-
 
 ENVS = {
     "CartPole-v1": lambda: gym.make("CartPole-v1"),
