@@ -16,7 +16,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import rl_zoo3
 import torch as th
 import yaml
 from stable_baselines3 import DQN
@@ -24,14 +23,14 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_course import FQI
-from sb3_course.zoo import default_conf_file
+from sb3_course.zoo import shipped_conf_file
 
 ENV_ID = "CartPole-v1"
 ALGOS: dict[str, type[BaseAlgorithm]] = {"fqi": FQI, "dqn": DQN}
 
 
 def shipped_hyperparameters(algo: str) -> dict[str, Any]:
-    path = default_conf_file(algo) if algo == "fqi" else Path(rl_zoo3.__file__).parent / "hyperparams" / f"{algo}.yml"
+    path = shipped_conf_file(algo)
     hyperparams = dict(yaml.safe_load(Path(path).read_text())[ENV_ID])
     for key in ("n_timesteps", "policy", "n_envs"):
         hyperparams.pop(key, None)

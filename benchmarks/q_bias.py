@@ -21,16 +21,15 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
-import rl_zoo3
 import yaml
 
-from sb3_course.zoo import OUR_ALGOS, default_conf_file
+from sb3_course.zoo import shipped_conf_file
 
 LINE = re.compile(r"Eval num_timesteps=(\d+), Q bias=(-?[\d.]+) \+/- ([\d.]+), Q mean=(-?[\d.]+)")
 
 
 def conf_with_callback(algo: str, env: str, args: argparse.Namespace) -> dict[str, Any]:
-    path = default_conf_file(algo) if algo in OUR_ALGOS else Path(rl_zoo3.__file__).parent / "hyperparams" / f"{algo}.yml"
+    path = shipped_conf_file(algo)
     entry = dict(yaml.safe_load(Path(path).read_text())[env])
     callback = {"eval_freq": args.eval_freq, "n_eval_episodes": args.n_eval_episodes, "verbose": 1}
     entry["callback"] = [

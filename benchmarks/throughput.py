@@ -16,7 +16,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import rl_zoo3
 import torch as th
 import yaml
 from rl_zoo3.utils import linear_schedule
@@ -24,7 +23,7 @@ from stable_baselines3 import A2C
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_course import REINFORCE
-from sb3_course.zoo import default_conf_file
+from sb3_course.zoo import shipped_conf_file
 
 ENV_ID = "CartPole-v1"
 ALGOS = {"a2c": A2C, "reinforce": REINFORCE}
@@ -32,7 +31,7 @@ ALGOS = {"a2c": A2C, "reinforce": REINFORCE}
 
 def shipped_hyperparameters(algo: str) -> dict[str, Any]:
     """The CartPole-v1 entry of the algorithm's shipped yml, as constructor kwargs (plus ``n_envs``)."""
-    path = default_conf_file(algo) if algo == "reinforce" else Path(rl_zoo3.__file__).parent / "hyperparams" / f"{algo}.yml"
+    path = shipped_conf_file(algo)
     hyperparams = dict(yaml.safe_load(Path(path).read_text())[ENV_ID])
     del hyperparams["n_timesteps"], hyperparams["policy"]
     if isinstance(hyperparams.get("learning_rate"), str):

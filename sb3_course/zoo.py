@@ -261,3 +261,18 @@ def default_conf_file(algo: str) -> Path:
         if candidate.is_file():
             return candidate
     return candidates[0]
+
+
+def shipped_conf_file(algo: str) -> Path:
+    """
+    The hyperparameter file ``sb3-course train`` uses by default for ``algo``: ours for our algorithms
+    (:func:`default_conf_file`), the zoo's own ``rl_zoo3/hyperparams/<algo>.yml`` for the stock ones.
+
+    :param algo: the zoo name of the algorithm (e.g. ``"fqi"``, ``"dqn"``)
+    :return: the path of the file
+    """
+    if algo in OUR_ALGOS:
+        return default_conf_file(algo)
+    import rl_zoo3
+
+    return Path(rl_zoo3.__file__).parent / "hyperparams" / f"{algo}.yml"
