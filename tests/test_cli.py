@@ -451,3 +451,14 @@ def test_wheel_contains_hyperparams(tmp_path: Path) -> None:
     assert proc.returncode == 0, _out(proc)
     packaged = tmp_path / "site" / "sb3_course" / "hyperparams" / "reinforce.yml"
     assert [Path(line) for line in proc.stdout.split()] == [packaged, packaged]
+
+
+def test_shipped_conf_file_is_ours_or_the_zoos():
+    import rl_zoo3
+
+    from sb3_course.zoo import default_conf_file, shipped_conf_file
+
+    assert shipped_conf_file("reinforce") == default_conf_file("reinforce")
+    zoo_dqn = shipped_conf_file("dqn")
+    assert zoo_dqn.is_file() and zoo_dqn.parent == Path(rl_zoo3.__file__).parent / "hyperparams"
+    assert "CartPole-v1" in yaml.safe_load(zoo_dqn.read_text())
