@@ -27,7 +27,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_course import SARSA, ExpectedSARSA, QLearning
-from sb3_course.common.tabular import TabularAlgorithm
+from sb3_course.tabular.td import TabularAlgorithm
 
 ENV_ID = "FrozenLake-v1"
 N_ENVS = 8

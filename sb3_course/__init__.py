@@ -2,11 +2,9 @@
 
 # importing sb3_course.envs registers GridWorld-v0 with gymnasium
 from sb3_course import envs  # noqa: F401
-from sb3_course.expected_sarsa import ExpectedSARSA
 from sb3_course.fqi import FQI
-from sb3_course.qlearning import QLearning
 from sb3_course.reinforce import REINFORCE
-from sb3_course.sarsa import SARSA
+from sb3_course.tabular import SARSA, ExpectedSARSA, QLearning
 from sb3_course.version import __version__
 
 

@@ -55,7 +55,7 @@ from sb3_course.common.eval_env import (
     sync_normalization,
 )
 from sb3_course.common.returns import discount_cumsum
-from sb3_course.common.tabular import TabularAlgorithm
+from sb3_course.tabular.td import TabularAlgorithm
 from sb3_course.fqi import FQI
 from sb3_course.fqi.policies import CEMQPolicy
 from sb3_course.reinforce.policies import REINFORCEPolicy
@@ -517,7 +517,7 @@ class DatasetRecorderCallback(BaseCallback):
     Record every transition the algorithm collects, in every env of its ``VecEnv``, into a local Minari dataset
     (under ``MINARI_DATASETS_PATH``, default ``~/.minari/datasets``), written with Minari's own API
     (``create_dataset_from_buffers``, then ``update_dataset_from_buffer``). It loads back with
-    :func:`sb3_course.common.datasets.load_dataset`, e.g. as the offline dataset of ``FQI(..., dataset=dataset_id)``.
+    :func:`sb3_course.offline.datasets.load_dataset`, e.g. as the offline dataset of ``FQI(..., dataset=dataset_id)``.
 
     Works with every algorithm that fires the callback after each env step with its locals: SB3's on-policy (A2C,
     PPO, :class:`sb3_course.REINFORCE`) and off-policy algorithms (DQN, SAC, online :class:`sb3_course.FQI`) and the

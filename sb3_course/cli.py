@@ -214,7 +214,7 @@ def _collect(prog: str, argv: list[str]) -> None:
     args = parser.parse_args(argv)
     from rl_zoo3.utils import ALGOS
 
-    from sb3_course.collect import collect_dataset
+    from sb3_course.offline.collect import collect_dataset
 
     model = None
     if args.model is not None:

@@ -191,9 +191,9 @@ OUR_ALGOS: dict[str, ZooAlgo] = {
     "reinforce": ZooAlgo("sb3_course.reinforce:REINFORCE", sample_reinforce_params, convert_reinforce_params),
     "fqi": ZooAlgo("sb3_course.fqi:FQI", sample_fqi_params, convert_fqi_params, off_policy=True),
     # tabular TD methods: no replay buffer (off-policy Q-learning learns online, one update per step)
-    "qlearning": ZooAlgo("sb3_course.qlearning:QLearning", sample_tabular_params, convert_tabular_params),
-    "sarsa": ZooAlgo("sb3_course.sarsa:SARSA", sample_tabular_params, convert_tabular_params),
-    "expected_sarsa": ZooAlgo("sb3_course.expected_sarsa:ExpectedSARSA", sample_tabular_params, convert_tabular_params),
+    "qlearning": ZooAlgo("sb3_course.tabular:QLearning", sample_tabular_params, convert_tabular_params),
+    "sarsa": ZooAlgo("sb3_course.tabular:SARSA", sample_tabular_params, convert_tabular_params),
+    "expected_sarsa": ZooAlgo("sb3_course.tabular:ExpectedSARSA", sample_tabular_params, convert_tabular_params),
 }
 
 # Our algorithms with a replay buffer. The zoo's enjoy()/record_video only shrink the buffer of a hard-coded
@@ -239,28 +239,14 @@ def register_with_zoo() -> None:
 
 def default_conf_file(algo: str) -> Path:
     """
-    Path of our default hyperparameter file for ``algo``: ``sb3_course/hyperparams/<algo>.yml`` in an installed wheel,
-    ``<repo>/hyperparams/<algo>.yml`` in a source checkout.
+    Path of our default hyperparameter file for ``algo``: the package data ``sb3_course/hyperparams/<algo>.yml``
+    (in a source checkout a link to the repository's ``hyperparams/``).
 
     :param algo: the zoo name of the algorithm (e.g. ``"reinforce"``)
-    :return: the path of the first existing candidate (the packaged one when none exists)
+    :return: the path of the file (which may not exist, for an algorithm without one)
     """
-    filename = f"{algo}.yml"
-    candidates: list[Path] = []
-    try:
-        resource = importlib.resources.files("sb3_course.hyperparams") / filename
-        # The zoo opens a path on disk (not a zip member)
-        if isinstance(resource, Path):
-            candidates.append(resource)
-    except ModuleNotFoundError:
-        pass
-    import sb3_course
-
-    candidates.append(Path(sb3_course.__file__).resolve().parents[1] / "hyperparams" / filename)
-    for candidate in candidates:
-        if candidate.is_file():
-            return candidate
-    return candidates[0]
+    # the zoo opens a path on disk, not a resource inside a zip; resolved through the link of a source checkout
+    return Path(str(importlib.resources.files("sb3_course.hyperparams") / f"{algo}.yml")).resolve()
 
 
 def shipped_conf_file(algo: str) -> Path:

@@ -37,7 +37,7 @@ from stable_baselines3.common.vec_env import (
 
 from sb3_course import FQI, REINFORCE, QLearning
 from sb3_course.callbacks import DatasetRecorderCallback, QValueBiasCallback, SolvedCallback, make_eval_env_like
-from sb3_course.common.datasets import load_dataset
+from sb3_course.offline.datasets import load_dataset
 from sb3_course.wrappers import OneHotObservation
 
 GAMMA = 0.99

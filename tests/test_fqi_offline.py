@@ -1,6 +1,6 @@
 """
 FQI fully offline: ``dataset=`` a ReplayBuffer, a saved ``.pkl`` buffer or a local Minari dataset recorded by
-``sb3_course.collect.collect_dataset``. The training env is never stepped; one timestep is one gradient step.
+``sb3_course.offline.collect.collect_dataset``. The training env is never stepped; one timestep is one gradient step.
 Minari datasets live in a temporary ``MINARI_DATASETS_PATH``.
 """
 
@@ -21,8 +21,8 @@ from stable_baselines3.common.envs import IdentityEnv
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_course import FQI
-from sb3_course.collect import collect_dataset
-from sb3_course.common.datasets import load_dataset, minari_to_replay_buffer
+from sb3_course.offline.collect import collect_dataset
+from sb3_course.offline.datasets import load_dataset, minari_to_replay_buffer
 
 N_CARTPOLE = 300
 N_PENDULUM = 250

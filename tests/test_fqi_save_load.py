@@ -339,7 +339,7 @@ def test_offline_pkl_dataset_survives(tmp_path):
 
 def test_offline_minari_dataset_survives(tmp_path, monkeypatch):
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
-    from sb3_course.collect import collect_dataset
+    from sb3_course.offline.collect import collect_dataset
 
     collect_dataset("CartPole-v1", "test/saveload-v0", 150, seed=0)
     kwargs: dict[str, Any] = dict(dataset="test/saveload-v0", n_iterations=1, gradient_steps=10, batch_size=16)

@@ -10,7 +10,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.type_aliases import MaybeCallback
 
-from sb3_course.common.tabular import TabularAlgorithm
+from sb3_course.tabular.td import TabularAlgorithm
 
 SelfSARSA = TypeVar("SelfSARSA", bound="SARSA")
 
@@ -28,7 +28,7 @@ class SARSA(TabularAlgorithm):
     *epsilon-greedy* policy: on the cliff world, a path away from the edge (its exploration would fall in).
 
     The loop, the vectorised update of the ``n_envs`` transitions of a step and the handling of time limits are
-    those of :class:`~sb3_course.common.tabular.TabularAlgorithm`.
+    those of :class:`~sb3_course.tabular.td.TabularAlgorithm`.
 
     :param policy: The policy model to use (``"TabularPolicy"``)
     :param env: The environment to learn from (if registered in Gym, can be str)
@@ -44,7 +44,7 @@ class SARSA(TabularAlgorithm):
     :param policy_kwargs: additional arguments to be passed to the policy on creation (``initial_q``)
     :param verbose: Verbosity level: 0 for no output, 1 for info messages, 2 for debug messages
     :param seed: Seed for the pseudo random generators
-    :param device: Ignored: the table lives on the CPU (see :class:`~sb3_course.common.tabular.TabularAlgorithm`)
+    :param device: Ignored: the table lives on the CPU (see :class:`~sb3_course.tabular.td.TabularAlgorithm`)
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 

@@ -22,7 +22,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_course.common.checks import require as require_hyperparameter
 from sb3_course.common.spaces import check_spaces
-from sb3_course.common.tabular_policy import TabularPolicy
+from sb3_course.tabular.policies import TabularPolicy
 
 SelfTabularAlgorithm = TypeVar("SelfTabularAlgorithm", bound="TabularAlgorithm")
 

@@ -9,7 +9,7 @@ from typing import TypeVar
 import numpy as np
 from stable_baselines3.common.type_aliases import MaybeCallback
 
-from sb3_course.common.tabular import TabularAlgorithm
+from sb3_course.tabular.td import TabularAlgorithm
 
 SelfExpectedSARSA = TypeVar("SelfExpectedSARSA", bound="ExpectedSARSA")
 
@@ -25,7 +25,7 @@ class ExpectedSARSA(TabularAlgorithm):
     With epsilon = 0 it is Q-learning.
 
     The loop, the vectorised update of the ``n_envs`` transitions of a step and the handling of time limits are
-    those of :class:`~sb3_course.common.tabular.TabularAlgorithm`.
+    those of :class:`~sb3_course.tabular.td.TabularAlgorithm`.
 
     :param policy: The policy model to use (``"TabularPolicy"``)
     :param env: The environment to learn from (if registered in Gym, can be str)
@@ -41,7 +41,7 @@ class ExpectedSARSA(TabularAlgorithm):
     :param policy_kwargs: additional arguments to be passed to the policy on creation (``initial_q``)
     :param verbose: Verbosity level: 0 for no output, 1 for info messages, 2 for debug messages
     :param seed: Seed for the pseudo random generators
-    :param device: Ignored: the table lives on the CPU (see :class:`~sb3_course.common.tabular.TabularAlgorithm`)
+    :param device: Ignored: the table lives on the CPU (see :class:`~sb3_course.tabular.td.TabularAlgorithm`)
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 

@@ -1,3 +1,0 @@
-from sb3_course.common.tabular_policy import TabularPolicy
-
-__all__ = ["TabularPolicy"]
