@@ -55,10 +55,10 @@ from sb3_course.common.eval_env import (
     sync_normalization,
 )
 from sb3_course.common.returns import discount_cumsum
-from sb3_course.tabular.td import TabularAlgorithm
 from sb3_course.fqi import FQI
 from sb3_course.fqi.policies import CEMQPolicy
 from sb3_course.reinforce.policies import REINFORCEPolicy
+from sb3_course.tabular.td import TabularAlgorithm
 
 __all__ = ["DatasetRecorderCallback", "QValueBiasCallback", "SolvedCallback", "make_eval_env_like"]
 

@@ -24,8 +24,8 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.utils import LinearSchedule
 
 from sb3_course import REINFORCE, SARSA, ExpectedSARSA, QLearning
-from sb3_course.tabular.td import TabularAlgorithm
 from sb3_course.planning import TabularMDP, policy_evaluation, value_iteration
+from sb3_course.tabular.td import TabularAlgorithm
 from sb3_course.wrappers import OneHotObservation
 
 # ------------------------------------------------------------------------------------------ Q-learning -> Q*

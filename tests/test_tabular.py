@@ -32,8 +32,8 @@ from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from sb3_course import SARSA, ExpectedSARSA, QLearning
-from sb3_course.tabular.td import TabularAlgorithm
 from sb3_course.tabular.policies import TabularPolicy
+from sb3_course.tabular.td import TabularAlgorithm
 
 ALGOS = [QLearning, SARSA, ExpectedSARSA]
 ZOO_NAMES = {QLearning: "qlearning", SARSA: "sarsa", ExpectedSARSA: "expected_sarsa"}

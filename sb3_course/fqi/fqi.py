@@ -30,9 +30,9 @@ from torch.nn import functional as F
 
 from sb3_course.common.checks import require as require_hyperparameter
 from sb3_course.common.checks import require_positive_int
-from sb3_course.offline.datasets import load_dataset
 from sb3_course.common.spaces import check_spaces
 from sb3_course.fqi.policies import CONTINUOUS_POLICIES, CEMQPolicy, CnnPolicy, FQIPolicy, MlpPolicy, MultiInputPolicy
+from sb3_course.offline.datasets import load_dataset
 
 SelfFQI = TypeVar("SelfFQI", bound="FQI")
 
