@@ -1,11 +1,7 @@
-"""
-REINFORCE: Monte-Carlo policy gradient (Williams, 1992), as taught in the policy-gradient lectures.
-
-Paper: https://link.springer.com/article/10.1007/BF00992696
-"""
+"""REINFORCE, Monte-Carlo policy gradient (Williams, 1992): https://link.springer.com/article/10.1007/BF00992696"""
 
 import warnings
-from dataclasses import dataclass
+from collections.abc import Callable
 from functools import partial
 from typing import Any, ClassVar, TypeVar
 
@@ -23,8 +19,9 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_course.common.checks import require as require_hyperparameter
 from sb3_course.common.checks import require_positive_int
 from sb3_course.common.episodes import Episode, EpisodeBuffer
-from sb3_course.common.returns import monte_carlo_returns
+from sb3_course.common.obs import Observation, add_batch_dim, join, take
 from sb3_course.common.spaces import check_spaces
+from sb3_course.reinforce.batch import EpisodeBatch, episode_returns, gradient_variance
 from sb3_course.reinforce.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, REINFORCEPolicy
 
 SelfREINFORCE = TypeVar("SelfREINFORCE", bound="REINFORCE")
@@ -34,68 +31,13 @@ SUPPORTED_ACTION_SPACES = (spaces.Discrete, spaces.Box, spaces.MultiDiscrete, sp
 SUPPORTED_OBSERVATION_SPACES = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary, spaces.Dict)
 
 
-@dataclass
-class EpisodeBatch:
-    """
-    The finished episodes of one update, flattened over time.
-
-    :param observations: ``s_t`` of every step (tensor, or dict of tensors)
-    :param actions: ``a_t`` of every step
-    :param episode_index: index of the episode each step belongs to
-    :param returns: return estimate ``G_t`` (reward-to-go) or ``R(tau)`` of every step
-    :param value_targets: Monte-Carlo reward-to-go ``G_t`` of every step, the regression target of ``V_phi``
-    :param baselines: ``b(s_t)`` of every step
-    :param advantages: ``returns - baselines``, normalized if ``normalize_advantage``
-    """
-
-    observations: PyTorchObs
-    actions: th.Tensor
-    episode_index: th.Tensor
-    returns: th.Tensor
-    value_targets: th.Tensor
-    baselines: th.Tensor
-    advantages: th.Tensor
-
-
 class REINFORCE(OnPolicyAlgorithm):
     """
-    REINFORCE (Williams, 1992): vanilla Monte-Carlo policy gradient from complete episodes.
-
-    Each update uses at least ``n_episodes`` finished episodes ``tau_i`` and ascends
-
-    ``grad J(theta) ~ 1/N sum_i sum_t grad log pi_theta(a_t|s_t) (Psi_t - b(s_t))``
-
-    where ``Psi_t`` is the reward-to-go ``G_t = sum_{t' >= t} gamma^(t'-t) r_t'`` (``reward_to_go=True``) or the
-    whole-trajectory return ``R(tau) = sum_t gamma^t r_t`` for every step (``reward_to_go=False``, the first
-    estimator of the slides), and the baseline ``b`` is
-
-    * ``"none"``: ``b = 0``;
-    * ``"mean"``: an exponential moving average of the returns of all earlier batches,
-      ``b <- baseline_decay * b + (1 - baseline_decay) * mean(Psi)``, updated *after* the batch has used it, so
-      that ``b`` never depends on the returns it is subtracted from (the first batch initialises it);
-    * ``"value"``: a learned ``V_phi``, regressed on the Monte-Carlo reward-to-go ``G_t`` for ``n_value_epochs``
-      epochs with its own optimizer and learning rate, after the baseline was computed. With the reward-to-go the
-      baseline is ``V_phi(s_t)``; with ``R(tau)``, which also holds the rewards before ``t``, it is the expected
-      whole return ``V_phi(s_0)`` of the episode's first state (any function of the history before ``a_t`` keeps
-      the estimator unbiased; ``V_phi(s_t)`` would not track the rewards already received).
-
-    The loss is the textbook line ``-(log_prob * advantages).mean()`` (mean over the batch's steps), minus
-    ``ent_coef`` times the mean entropy.
-
-    **Partial episodes**: with ``n_envs > 1`` an update happens as soon as ``n_episodes`` episodes have finished;
-    the episodes still running in the other envs are kept and continued by the next rollout, so every step is used
-    exactly once and none is dropped (their first steps were sampled by the policy before the update). With one env
-    no episode ever crosses an update. A ``learn()`` call that resets the env discards the unfinished episodes.
-    Each rollout runs until the episodes are complete, so ``learn`` may overshoot ``total_timesteps``.
-
-    **Truncation is not termination**: when a time limit cuts an episode off, ``V_phi(s_T)`` of the final
-    observation is added as ``gamma^(T-t) V_phi(s_T)`` to its returns. Without the value baseline there is nothing
-    to bootstrap with: the cut-off episode is treated as if it had ended there (returns near the cut are biased low).
-
-    ``train/grad_var`` is the variance of the gradient estimator: with ``g_i = sum_t grad log pi(a_t|s_t) A_t`` the
-    gradient of episode ``i`` (the same advantages as the loss), it is ``trace(Cov[g_i]) / N``, the unbiased sample
-    covariance over the ``N`` episodes of the batch divided by ``N`` — the variance of ``1/N sum_i g_i``, the
-    slides' estimator. The ``N`` per-episode gradients come from one batched backward pass.
+    REINFORCE (Williams, 1992): vanilla Monte-Carlo policy gradient from complete episodes. Each update uses at least
+    ``n_episodes`` finished episodes and ascends ``1/N sum_i sum_t grad log pi(a_t|s_t) (Psi_t - b(s_t))``, with
+    ``Psi_t`` the reward-to-go or the whole return and ``b`` none, a moving average or a learned ``V_phi``.
+    Episodes still running at an update carry over to the next one; a truncated episode is bootstrapped with
+    ``V_phi(s_T)`` when there is a critic. See docs/algorithms/reinforce.md.
 
     :param policy: The policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy)
     :param env: The environment to learn from (if registered in Gym, can be str)
@@ -247,12 +189,9 @@ class REINFORCE(OnPolicyAlgorithm):
         n_rollout_steps: int,
     ) -> bool:
         """
-        Run the current policy in every env until ``n_episodes`` episodes are finished.
+        Run the current policy in every env until ``n_episodes`` episodes are finished, into ``rollout_buffer`` (the
+        :class:`EpisodeBuffer`; ``n_rollout_steps`` is not used).
 
-        :param env: The training environment
-        :param callback: Callback that will be called at each step (and at the beginning and end of the rollout)
-        :param rollout_buffer: The :class:`EpisodeBuffer` to fill
-        :param n_rollout_steps: Not used: the rollout lasts until enough episodes are complete
         :return: True if the rollout completed, False if a callback stopped it
         """
         assert self._last_obs is not None, "No previous observation was provided"
@@ -297,7 +236,9 @@ class REINFORCE(OnPolicyAlgorithm):
         entropy_mean = entropy.mean()
         loss = policy_loss - self.ent_coef * entropy_mean
 
-        grad_var = self._gradient_variance(log_prob, batch.advantages, batch.episode_index, len(episodes))
+        grad_var = gradient_variance(
+            log_prob, batch.advantages, batch.episode_index, len(episodes), self.policy.actor_parameters()
+        )
         self.policy.optimizer.zero_grad()
         loss.backward()
         max_norm = float("inf") if self.max_grad_norm is None else self.max_grad_norm
@@ -325,7 +266,7 @@ class REINFORCE(OnPolicyAlgorithm):
         :param episodes: finished episodes, at least one
         :return: the batch, as tensors on the model's device
         """
-        observations = _concatenate([episode.observations for episode in episodes])
+        observations = join([episode.observations for episode in episodes])
         obs_tensor = obs_as_tensor(observations, self.device)  # type: ignore[arg-type]
         actions = th.as_tensor(np.concatenate([episode.actions for episode in episodes]), device=self.device)
         if isinstance(self.action_space, spaces.Box):
@@ -335,38 +276,19 @@ class REINFORCE(OnPolicyAlgorithm):
         episode_index = th.as_tensor(np.repeat(np.arange(len(episodes)), lengths), device=self.device)
 
         values, last_values = self._critic_values(obs_tensor, episodes)
-        returns = np.concatenate(
-            [
-                monte_carlo_returns(episode.rewards, self.gamma, self.reward_to_go, last_value)
-                for episode, last_value in zip(episodes, last_values, strict=True)
-            ]
-        )
-        value_targets = returns
-        if not self.reward_to_go:
-            # the critic always learns the value of s_t: the reward-to-go from t
-            value_targets = np.concatenate(
-                [
-                    monte_carlo_returns(episode.rewards, self.gamma, True, last_value)
-                    for episode, last_value in zip(episodes, last_values, strict=True)
-                ]
-            )
+        returns = episode_returns(episodes, self.gamma, self.reward_to_go, last_values)
+        # the critic always learns the value of s_t: the reward-to-go from t
+        value_targets = returns if self.reward_to_go else episode_returns(episodes, self.gamma, True, last_values)
         baselines = self._baselines(returns, values, lengths)
         advantages = returns - baselines
         if self.normalize_advantage and len(advantages) > 1:
             advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
 
-        def to_tensor(array: np.ndarray) -> th.Tensor:
-            return th.as_tensor(array, dtype=th.float32, device=self.device)
-
-        return EpisodeBatch(
-            observations=obs_tensor,
-            actions=actions,
-            episode_index=episode_index,
-            returns=to_tensor(returns),
-            value_targets=to_tensor(value_targets),
-            baselines=to_tensor(baselines),
-            advantages=to_tensor(advantages),
+        returns_t, value_targets_t, baselines_t, advantages_t = (
+            th.as_tensor(array, dtype=th.float32, device=self.device)
+            for array in (returns, value_targets, baselines, advantages)
         )
+        return EpisodeBatch(obs_tensor, actions, episode_index, returns_t, value_targets_t, baselines_t, advantages_t)
 
     def _critic_values(self, obs_tensor: PyTorchObs, episodes: list[Episode]) -> tuple[np.ndarray | None, np.ndarray]:
         """
@@ -384,7 +306,7 @@ class REINFORCE(OnPolicyAlgorithm):
         with th.no_grad():
             values = self.policy.predict_values(obs_tensor).cpu().numpy()
             if truncated:
-                final_obs = _concatenate([_add_batch_dim(episodes[i].final_observation) for i in truncated])
+                final_obs = join([add_batch_dim(episodes[i].final_observation) for i in truncated])
                 final_tensor = obs_as_tensor(final_obs, self.device)  # type: ignore[arg-type]
                 # truncation is not termination: bootstrap with V(s_T) (SB3 #633)
                 last_values[truncated] = self.policy.predict_values(final_tensor).cpu().numpy()
@@ -413,23 +335,6 @@ class REINFORCE(OnPolicyAlgorithm):
         self.mean_baseline = self.baseline_decay * baseline + (1.0 - self.baseline_decay) * batch_mean
         return np.full_like(returns, baseline)
 
-    def _gradient_variance(self, log_prob: th.Tensor, advantages: th.Tensor, episode_index: th.Tensor, n: int) -> float:
-        """
-        ``trace(Cov[g_i]) / N`` with ``g_i = sum_t grad log pi(a_t|s_t) A_t`` the gradient of episode ``i``.
-
-        :return: the estimate, ``nan`` with a single episode
-        """
-        if n < 2:
-            return float("nan")
-        per_episode = th.zeros(n, device=log_prob.device).index_add(0, episode_index, log_prob * advantages)
-        params = self.policy.actor_parameters()
-        # one batched backward pass: row i of the identity selects episode i
-        grads = th.autograd.grad(
-            per_episode, params, grad_outputs=th.eye(n, device=log_prob.device), retain_graph=True, is_grads_batched=True
-        )
-        flat = th.cat([grad.reshape(n, -1) for grad in grads], dim=1)
-        return (flat.var(dim=0, unbiased=True).sum() / n).item()
-
     def _fit_value(self, observations: PyTorchObs, value_targets: th.Tensor) -> float:
         """
         Regress ``V_phi(s_t)`` on the Monte-Carlo returns (MSE) for ``n_value_epochs`` epochs.
@@ -443,7 +348,7 @@ class REINFORCE(OnPolicyAlgorithm):
         for _ in range(self.n_value_epochs):
             losses = []
             for indices in th.randperm(n_samples, device=self.device).split(batch_size):
-                obs = observations if batch_size >= n_samples else _take(observations, indices)
+                obs = observations if batch_size >= n_samples else take(observations, indices)
                 target = value_targets if batch_size >= n_samples else value_targets[indices]
                 value_loss = th.nn.functional.mse_loss(self.policy.predict_values(obs), target)
                 self.policy.value_optimizer.zero_grad()
@@ -470,6 +375,18 @@ class REINFORCE(OnPolicyAlgorithm):
             progress_bar=progress_bar,
         )
 
+    @property
+    def state_value(self) -> Callable[[Observation], np.ndarray] | None:
+        """The value-estimate protocol: ``V_phi(s)`` of a batch of observations; None without ``baseline="value"``."""
+        if self.baseline != "value":
+            return None
+
+        @th.no_grad()
+        def values(observations: Observation) -> np.ndarray:
+            return self.policy.predict_values(self.policy.obs_to_tensor(observations)[0]).flatten().cpu().numpy()
+
+        return values
+
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts = ["policy", "policy.optimizer"]
         if self.baseline == "value":
@@ -478,21 +395,3 @@ class REINFORCE(OnPolicyAlgorithm):
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "vf_lr_schedule"]
-
-
-def _concatenate(items: list[Any]) -> Any:
-    if isinstance(items[0], dict):
-        return {key: np.concatenate([item[key] for item in items]) for key in items[0]}
-    return np.concatenate(items)
-
-
-def _add_batch_dim(obs: Any) -> Any:
-    if isinstance(obs, dict):
-        return {key: np.asarray(value)[None] for key, value in obs.items()}
-    return np.asarray(obs)[None]
-
-
-def _take(obs: PyTorchObs, indices: th.Tensor) -> PyTorchObs:
-    if isinstance(obs, dict):
-        return {key: value[indices] for key, value in obs.items()}
-    return obs[indices]
