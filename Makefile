@@ -17,14 +17,15 @@ $(VENV)/.installed: $(BIN)/python pyproject.toml
 	touch $@
 
 $(VENV)/.installed-test: $(VENV)/.installed pyproject.toml
-	$(BIN)/pip install "$(TORCH_PIN)" -e ".[test,box2d]"
+	$(BIN)/pip install "$(TORCH_PIN)" -e ".[test,box2d,ray]"
 	touch $@
 
 train: $(VENV)/.installed
 	$(BIN)/sb3-course train --algo reinforce --env CartPole-v1 --seed 0 --eval-freq 10000 --eval-episodes 10 -f logs
 	$(BIN)/sb3-course enjoy --algo reinforce --env CartPole-v1 -f logs --no-render --deterministic -n 5000
 
-test: $(VENV)/.installed-test
+# the whole check: lint, format, types, then the suite (CI runs exactly this)
+test: lint type
 	$(BIN)/python -m pytest -n 2 tests
 
 lint: $(VENV)/.installed-test

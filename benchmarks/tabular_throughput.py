@@ -15,23 +15,31 @@ each rate is the total steps over the total time of its chunks. Two ratios per a
 - ``env_share``: inside the training run itself, the time spent in ``env.step`` over the time of ``learn()``: the
   same ratio measured on the very same steps, which no drift can bias (the algorithm's own overhead is
   ``1 / env_share - 1`` of the env's time; the two clock reads per step count as the algorithm's).
+
+    python benchmarks/tabular_throughput.py --overhead --timesteps 8000 --repeats 41
+
+times the algorithm alone instead: each method learns from a ``ReplayVecEnv`` that replays a recorded stream of the
+same env at almost no cost; the microseconds per step (``n_envs`` transitions), the replay's own step subtracted, are
+the 10th percentile of the repeats (the fastest runs are the least disturbed). Fine enough to see one numpy call.
 """
 
 import argparse
 import json
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
 from sb3_course import SARSA, ExpectedSARSA, QLearning
 from sb3_course.tabular.td import TabularAlgorithm
 
 ENV_ID = "FrozenLake-v1"
 N_ENVS = 8
-ALGOS = {"qlearning": QLearning, "sarsa": SARSA, "expected_sarsa": ExpectedSARSA}
+ALGOS: dict[str, Callable[..., TabularAlgorithm]] = {"qlearning": QLearning, "sarsa": SARSA, "expected_sarsa": ExpectedSARSA}
 
 
 class TimedStep:
@@ -46,6 +54,66 @@ class TimedStep:
         result = self.step(actions)
         self.seconds += time.perf_counter() - start
         return result
+
+
+class ReplayVecEnv(VecEnv):
+    """
+    The steps of ``make_vec_env(ENV_ID, n_envs=N_ENVS)`` driven by random actions, recorded once (observations,
+    rewards, episode ends, the Monitor's infos) and replayed whatever the actions: a step costs next to nothing.
+    """
+
+    def __init__(self, n_steps: int, seed: int):
+        env = make_vec_env(ENV_ID, n_envs=N_ENVS, seed=seed)
+        super().__init__(N_ENVS, env.observation_space, env.action_space)
+        self.first_obs = np.asarray(env.reset())
+        rng = np.random.default_rng(seed)
+        self.stream = [env.step(rng.integers(4, size=N_ENVS)) for _ in range(n_steps)]
+        self.index = 0
+
+    def reset(self) -> Any:
+        self.index = 0
+        return np.copy(self.first_obs)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        pass
+
+    def step_wait(self) -> VecEnvStepReturn:
+        obs, rewards, dones, infos = self.stream[self.index % len(self.stream)]
+        self.index += 1
+        # (a new observation array at every step, as a DummyVecEnv gives)
+        return np.array(obs), rewards, dones, infos
+
+    def close(self) -> None:
+        pass
+
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+        return [None] * self.num_envs
+
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+        pass
+
+    def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any) -> list[Any]:
+        return [None] * self.num_envs
+
+    def env_is_wrapped(self, wrapper_class: Any, indices: Any = None) -> list[bool]:
+        return [False] * self.num_envs
+
+
+def overhead(names: list[str], timesteps: int, repeats: int) -> dict[str, float]:
+    """:return: microseconds of the algorithm alone per step of the ``N_ENVS`` envs (10th percentile of the repeats)"""
+    env, vec_steps = ReplayVecEnv(4096, seed=0), timesteps // N_ENVS
+    actions = np.zeros(N_ENVS, dtype=np.int64)
+    seconds: dict[str, list[float]] = {name: [] for name in ["replay", *names]}
+    for repeat in range(repeats):
+        start = time.perf_counter()
+        for _ in range(vec_steps):
+            env.step(actions)
+        seconds["replay"].append(time.perf_counter() - start)
+        for name in names if repeat % 2 else names[::-1]:
+            model = ALGOS[name]("TabularPolicy", env, learning_rate=0.1, gamma=0.95, exploration_fraction=0.5, seed=0)
+            seconds[name].append(learn_chunk(model, vec_steps * N_ENVS))
+    us = {name: float(np.percentile(values, 10)) * 1e6 / vec_steps for name, values in seconds.items()}
+    return {"replay_step_us": us["replay"], **{name: us[name] - us["replay"] for name in names}}
 
 
 def random_chunk(env: VecEnv, actions: np.ndarray) -> float:
@@ -93,7 +161,11 @@ def main() -> None:
     parser.add_argument("--chunk", type=int, default=16_000, help="steps of one chunk of the interleaving")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--algos", nargs="+", default=list(ALGOS), choices=list(ALGOS))
+    parser.add_argument("--overhead", action="store_true", help="time the algorithm alone, on a replayed stream")
     args = parser.parse_args()
+    if args.overhead:
+        print(json.dumps({"us_per_step": overhead(args.algos, args.timesteps, args.repeats)}, indent=1))
+        return
     repeats = []
     for repeat in range(args.repeats):
         repeats.append(run_repeat(args.algos, args.timesteps, args.chunk, seed=repeat))

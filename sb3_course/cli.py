@@ -226,6 +226,12 @@ def _collect(prog: str, argv: list[str]) -> None:
     print(f"Recorded {dataset.total_steps} steps in {dataset.total_episodes} episodes as Minari dataset {args.dataset_id!r}")
 
 
+def _compare(prog: str, argv: list[str]) -> None:
+    from sb3_course.compare.cli import main
+
+    main(prog, argv)
+
+
 COMMANDS: dict[str, Command] = {
     "train": Command(_train, "train an agent (rl_zoo3.train, our hyperparams/<algo>.yml by default for our algorithms)"),
     "enjoy": Command(_enjoy, "run a trained agent (rl_zoo3.enjoy)"),
@@ -234,6 +240,7 @@ COMMANDS: dict[str, Command] = {
     "all-plots": Command(_all_plots, "plot evaluation results and print a table (rl_zoo3.plots.all_plots)"),
     "plot-from-file": Command(_plot_from_file, "plot post-processed results (rl_zoo3.plots.plot_from_file)"),
     "collect": Command(_collect, "record a local Minari dataset with a saved model or random actions (for offline FQI)"),
+    "compare": Command(_compare, "train algorithms over seeds and envs, report IQMs with bootstrap CIs (rliable)"),
 }
 
 

@@ -28,6 +28,7 @@ from stable_baselines3.common.noise import ActionNoise, NormalActionNoise, Ornst
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecTransposeImage
 
 from sb3_course import FQI
+from sb3_course.fqi.collection import noisy_epsilon_greedy
 from sb3_course.fqi.policies import CEMQPolicy, FQIPolicy
 
 TINY: dict[str, Any] = dict(
@@ -230,7 +231,7 @@ def test_action_noise_box():
     model.n_envs = 3
     greedy, _ = model.predict(observations, deterministic=True)
     for value in (0.3, -5.0):
-        noisy = model._epsilon_greedy(model, observations, ConstantNoise(value))
+        noisy = noisy_epsilon_greedy(model, observations, model.exploration_rate, model.policy, ConstantNoise(value))
         expected = model.policy.unscale_action(np.clip(model.policy.scale_action(greedy) + value, -1.0, 1.0))
         np.testing.assert_allclose(noisy, expected, atol=0.05)  # up to the CEM's own randomness
     assert np.allclose(noisy, model.action_space.low)  # -5 in the scaled space: clipped to the lowest torque

@@ -4,6 +4,8 @@ linear Q-functions with known weights, double Q-learning on and off, frozen targ
 iterate kept as ``q_net_target``, re-initialisation, and the train / eval mode of each pass.
 """
 
+from typing import Any
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -13,7 +15,9 @@ from helpers import FlattenBatchNormDropoutExtractor, NeverEndingEnv
 from stable_baselines3.common.buffers import ReplayBuffer
 from torch import nn
 
+import sb3_course.fqi.fqi as fqi_module
 from sb3_course import FQI
+from sb3_course.fqi.dataset import sample_minibatches
 
 GAMMA = 0.9
 OBS_SPACE = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
@@ -213,9 +217,9 @@ def test_q_value_of_stored_actions():
 
 
 class Spy:
-    """Wraps FQI methods on one instance: records every regression step's targets and the nets at that moment."""
+    """Wraps FQI's sampler and target pass: records every regression step's targets and the nets at that moment."""
 
-    def __init__(self, model: FQI):
+    def __init__(self, model: FQI, monkeypatch: pytest.MonkeyPatch):
         self.model = model
         self.targets: list[th.Tensor] = []
         self.target_ids: list[int] = []
@@ -223,11 +227,11 @@ class Spy:
         self.q_net_target_at_step: list[dict[str, th.Tensor]] = []
         self.optimizer_state_sizes: list[int] = []
         self.compute_calls = 0
-        minibatches, compute_targets = model._minibatches, model.compute_targets
+        minibatches, compute_targets = fqi_module.sample_minibatches, model.compute_targets
 
-        def spy_minibatches(data, targets, gradient_steps):
+        def spy_minibatches(data, targets, *args):
             # recorded just before each regression step, with the whole dataset's targets it draws from
-            for obs, actions, minibatch_targets in minibatches(data, targets, gradient_steps):
+            for obs, actions, minibatch_targets in minibatches(data, targets, *args):
                 assert th.isin(minibatch_targets, targets).all()
                 self.targets.append(targets.clone())
                 self.target_ids.append(id(targets))
@@ -240,7 +244,7 @@ class Spy:
             self.compute_calls += 1
             return compute_targets(data)
 
-        model._minibatches = spy_minibatches  # type: ignore[method-assign]
+        monkeypatch.setattr(fqi_module, "sample_minibatches", spy_minibatches)
         model.compute_targets = spy_compute_targets  # type: ignore[method-assign]
 
 
@@ -253,11 +257,11 @@ def same_state(a: dict[str, th.Tensor], b: dict[str, th.Tensor]) -> bool:
 
 
 @pytest.mark.parametrize("kind", ["discrete", "box"])
-def test_targets_frozen_during_an_iteration(kind):
+def test_targets_frozen_during_an_iteration(kind, monkeypatch):
     """Targets are computed once per iteration; the S steps regress on the very same values while q_net moves."""
     action_space = DISCRETE if kind == "discrete" else BOX
     model = make_model(action_space, gradient_steps=5, learning_rate=0.1)
-    spy = Spy(model)
+    spy = Spy(model, monkeypatch)
     model.learn(3 * 5)  # offline: 3 iterations of 5 gradient steps
     assert spy.compute_calls == 3
     assert len(spy.targets) == 15
@@ -273,11 +277,11 @@ def test_targets_frozen_during_an_iteration(kind):
     assert not th.allclose(spy.targets[5], spy.targets[10])
 
 
-def test_targets_use_the_previous_iterate():
+def test_targets_use_the_previous_iterate(monkeypatch):
     """During iteration k, q_net_target is the iterate at the end of k - 1 and the targets are its own (max over it)."""
     model = make_model(DISCRETE, gradient_steps=4, learning_rate=0.1)
     set_known_weights(model)
-    spy = Spy(model)
+    spy = Spy(model, monkeypatch)
     before = state(model.policy.q_net)
     model.learn(4 * 3)
     data = model.transitions()
@@ -313,11 +317,11 @@ def test_q_net_target_is_the_pre_iteration_q_net(kind):
 
 @pytest.mark.parametrize("kind", ["discrete", "box"])
 @pytest.mark.parametrize("reset_each_iteration", [False, True])
-def test_reset_each_iteration(kind, reset_each_iteration):
+def test_reset_each_iteration(kind, reset_each_iteration, monkeypatch):
     """With reset_each_iteration the fit starts from fresh weights and a fresh optimizer; otherwise from the iterate."""
     action_space = DISCRETE if kind == "discrete" else BOX
     model = make_model(action_space, gradient_steps=3, reset_each_iteration=reset_each_iteration, learning_rate=0.1)
-    spy = Spy(model)
+    spy = Spy(model, monkeypatch)
     model.learn(3 * 3)
     for iteration in range(3):
         first = 3 * iteration
@@ -433,16 +437,16 @@ def test_batch_norm_statistics_move_in_regression_only(kind):
 
 def test_minibatches_gathered_in_blocks_are_the_per_step_draws(monkeypatch):
     """Gathering many steps' minibatches at once draws exactly what one draw per step would (same RNG stream)."""
-    import sb3_course.fqi.fqi as fqi_module
+    import sb3_course.fqi.dataset as dataset_module
 
     model = make_model(DISCRETE, gradient_steps=7, batch_size=4)
     data = model.transitions()
     targets = model.compute_targets(data)
 
-    def draw(block_bytes: int) -> list[tuple[th.Tensor, th.Tensor, th.Tensor]]:
-        monkeypatch.setattr(fqi_module, "BLOCK_BYTES", block_bytes)
+    def draw(block_bytes: int) -> list[tuple[Any, th.Tensor, th.Tensor]]:
+        monkeypatch.setattr(dataset_module, "BLOCK_BYTES", block_bytes)
         np.random.seed(0)
-        return list(model._minibatches(data, targets, 7))
+        return list(sample_minibatches(data, targets, 4, 7, model._to_tensor))
 
     one_per_block, all_in_one = draw(1), draw(2**30)
     assert len(one_per_block) == len(all_in_one) == 7

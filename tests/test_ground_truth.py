@@ -25,6 +25,7 @@ from stable_baselines3.common.utils import LinearSchedule
 
 from sb3_course import REINFORCE, SARSA, ExpectedSARSA, QLearning
 from sb3_course.planning import TabularMDP, policy_evaluation, value_iteration
+from sb3_course.reinforce.batch import gradient_variance
 from sb3_course.tabular.td import TabularAlgorithm
 from sb3_course.wrappers import OneHotObservation
 
@@ -261,7 +262,7 @@ def sampled_gradients(baseline: str, reward_to_go: bool, total_timesteps: int) -
         sums = th.zeros(n).index_add(0, batch.episode_index, log_prob * batch.advantages)
         grads = th.autograd.grad(sums, params, grad_outputs=th.eye(n), is_grads_batched=True, retain_graph=True)
         per_episode.append(th.cat([grad.reshape(n, -1) for grad in grads], dim=1).double())
-        logged_variances.append(model._gradient_variance(log_prob, batch.advantages, batch.episode_index, n))
+        logged_variances.append(gradient_variance(log_prob, batch.advantages, batch.episode_index, n, params))
         # negative control: the immediate reward instead of the return (a biased estimator)
         rewards = th.as_tensor(np.concatenate([episode.rewards for episode in episodes]))
         biased = th.autograd.grad((log_prob * rewards).sum(), params, retain_graph=True)

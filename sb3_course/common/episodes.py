@@ -1,12 +1,15 @@
-"""Storage of complete episodes collected from a ``VecEnv``, for Monte-Carlo methods."""
+"""
+A ``VecEnv``'s stream of steps split into the episodes of each env: REINFORCE's rollouts, the episodes of the
+Q-bias evaluation and the transitions of the dataset recorder all come out of :class:`EpisodeBuffer`.
+"""
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 
-Observation = np.ndarray | dict[str, np.ndarray]
+from sb3_course.common.obs import Observation, final_observation, is_truncated, join, take
 
 
 @dataclass
@@ -14,18 +17,24 @@ class Episode:
     """
     One finished episode of one env.
 
-    :param observations: ``s_0 .. s_{T-1}``, stacked on the first axis (a dict of such arrays for ``Dict`` spaces)
-    :param actions: ``a_0 .. a_{T-1}`` as sampled by the policy (before clipping to the action bounds)
+    :param observations: ``s_0 .. s_{T-1}``, stacked on the first axis (a dict of such arrays for ``Dict`` spaces);
+        None when the buffer was given no observations
+    :param actions: ``a_0 .. a_{T-1}`` as they were added (REINFORCE: as sampled, before clipping to the bounds)
     :param rewards: ``r_0 .. r_{T-1}``
-    :param terminated: the episode reached a terminal state; False when a time limit cut it off
+    :param terminated: the episode reached a terminal state; False when a time limit (or the caller) cut it off
     :param final_observation: ``s_T``, the observation after the last step (never the reset observation)
+    :param extras: the other per-step values added with the steps (e.g. the value estimates of the Q-bias callback),
+        by name, each stacked on the first axis
+    :param env_index: the env of the ``VecEnv`` that ran the episode
     """
 
-    observations: Observation
+    observations: Observation | None
     actions: np.ndarray
     rewards: np.ndarray
     terminated: bool
     final_observation: Observation
+    extras: dict[str, np.ndarray] = field(default_factory=dict)
+    env_index: int = 0
 
     def __len__(self) -> int:
         return len(self.rewards)
@@ -35,41 +44,25 @@ class Episode:
         return not self.terminated
 
 
-def _stack(items: list[Any]) -> Observation:
-    if isinstance(items[0], dict):
-        return {key: np.stack([item[key] for item in items]) for key in items[0]}
-    return np.stack(items)
-
-
-def _index(obs: Observation, env_idx: int) -> Observation:
-    if isinstance(obs, dict):
-        return {key: value[env_idx] for key, value in obs.items()}
-    return obs[env_idx]
-
-
 class EpisodeBuffer:
     """
     Collects the steps of every env of a ``VecEnv`` and hands out the finished episodes, env by env.
 
-    Steps are stored as the ``VecEnv`` returns them (one array for all envs, no per-env work at each step); when an
-    env's episode ends, its column of the steps since the episode began becomes an :class:`Episode`. An episode still
-    running when an update happens stays here and is continued by the next rollout: each step is stored exactly once
-    and no episode is dropped (except by :meth:`reset`, called when the env is reset).
+    Steps are stored as the ``VecEnv`` returns them (one array for all envs, no per-env work at each step, no copy);
+    when an env's episode ends, its column of the steps since the episode began becomes an :class:`Episode`. An
+    episode still running when the finished ones are popped stays here and is continued by the next steps: each step
+    is stored exactly once and no episode is dropped (except by :meth:`reset`, called when the env is reset).
 
     :param n_envs: number of envs of the ``VecEnv``
     :param observation_space: the envs' observation space
+    :param reward_dtype: dtype of the episodes' rewards; None: that of the rewards added
     """
 
-    def __init__(self, n_envs: int, observation_space: spaces.Space):
+    def __init__(self, n_envs: int, observation_space: spaces.Space, reward_dtype: type | None = np.float32):
         self.n_envs = n_envs
         self.observation_space = observation_space
-        self.finished: list[Episode] = []
-        self._observations: list[Observation] = []
-        self._actions: list[np.ndarray] = []
-        self._rewards: list[np.ndarray] = []
-        # _first_step: index (in the lists above, shifted by _offset) of the first step of each env's running episode
-        self._offset = 0
-        self._first_step = np.zeros(n_envs, dtype=np.int64)
+        self.reward_dtype = reward_dtype
+        self._clear()
 
     @property
     def n_finished(self) -> int:
@@ -88,44 +81,69 @@ class EpisodeBuffer:
         :return: the number of steps of unfinished episodes that were discarded
         """
         n_discarded = self.n_pending_steps
-        self.__init__(self.n_envs, self.observation_space)  # type: ignore[misc]
+        self._clear()
         return n_discarded
+
+    def _clear(self) -> None:
+        self.finished: list[Episode] = []
+        self._observations: list[Observation | None] = []
+        self._actions: list[np.ndarray] = []
+        self._rewards: list[np.ndarray] = []
+        self._extras: dict[str, list[np.ndarray]] = {}
+        # _first_step: index (in the lists above, shifted by _offset) of the first step of each env's running episode
+        self._offset = 0
+        self._first_step = np.zeros(self.n_envs, dtype=np.int64)
 
     def add(
         self,
-        observations: Observation,
+        observations: Observation | None,
         actions: np.ndarray,
         rewards: np.ndarray,
         dones: np.ndarray,
         infos: list[dict[str, Any]],
+        **extras: np.ndarray,
     ) -> None:
         """
         Store one step of every env; close the episodes that ended.
 
-        :param observations: ``s_t`` of every env (the observation the action was chosen from)
+        :param observations: ``s_t`` of every env (the observation the action was chosen from); None: not stored
         :param actions: ``a_t`` of every env
         :param rewards: ``r_t`` of every env
         :param dones: whether ``s_{t+1}`` ended the episode (terminated or truncated)
         :param infos: the ``VecEnv``'s infos, holding ``terminal_observation`` and ``TimeLimit.truncated``
+        :param extras: other values of every env at this step, by name (the same names at every step)
         """
         self._observations.append(observations)
         self._actions.append(actions)
         self._rewards.append(rewards)
+        for name, values in extras.items():
+            self._extras.setdefault(name, []).append(values)
         for env_idx in np.flatnonzero(dones):
-            self._finish(int(env_idx), infos[env_idx])
+            info = infos[env_idx]
+            # the VecEnv already reset this env: s_T is in the info dict, not in the next observation
+            self._close(int(env_idx), final_observation(info), terminated=not is_truncated(info))
 
-    def _finish(self, env_idx: int, info: dict[str, Any]) -> None:
-        # the VecEnv already reset this env: s_T is in the info dict, not in the next observation
-        final_observation = info.get("terminal_observation")
-        if final_observation is None:
-            raise ValueError(f"env {env_idx} ended an episode without 'terminal_observation' in its info: use a SB3 VecEnv")
+    def cut(self, observations: Observation) -> None:
+        """
+        End every running episode that has at least one step here, as truncated (the caller stops the stream, e.g.
+        at the end of training); they join the finished ones.
+
+        :param observations: the current observation of every env (``s_T`` of the cut episodes)
+        """
+        for env_idx in np.flatnonzero(self._first_step < self._offset + len(self._rewards)):
+            self._close(int(env_idx), take(observations, env_idx), terminated=False)
+
+    def _close(self, env_idx: int, final_obs: Observation, terminated: bool) -> None:
         steps = slice(self._first_step[env_idx] - self._offset, len(self._rewards))
+        observations = self._observations[steps]
         episode = Episode(
-            observations=_stack([_index(obs, env_idx) for obs in self._observations[steps]]),
+            observations=None if observations[0] is None else join([take(obs, env_idx) for obs in observations], np.stack),
             actions=np.stack([actions[env_idx] for actions in self._actions[steps]]),
-            rewards=np.array([rewards[env_idx] for rewards in self._rewards[steps]], dtype=np.float32),
-            terminated=not info.get("TimeLimit.truncated", False),
-            final_observation=final_observation,
+            rewards=np.array([rewards[env_idx] for rewards in self._rewards[steps]], dtype=self.reward_dtype),
+            terminated=terminated,
+            final_observation=final_obs,
+            extras={name: np.stack([values[env_idx] for values in column[steps]]) for name, column in self._extras.items()},
+            env_index=env_idx,
         )
         self.finished.append(episode)
         self._first_step[env_idx] = self._offset + len(self._rewards)
@@ -138,5 +156,7 @@ class EpisodeBuffer:
         # drop the steps that no running episode needs any more
         n_unused = int(self._first_step.min()) - self._offset
         del self._observations[:n_unused], self._actions[:n_unused], self._rewards[:n_unused]
+        for column in self._extras.values():
+            del column[:n_unused]
         self._offset += n_unused
         return episodes

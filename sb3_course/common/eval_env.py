@@ -1,6 +1,7 @@
 """
 An eval env built like a training ``VecEnv``, for callbacks that must work from a bare zoo yml entry (the zoo
-constructs them before any env exists): :func:`make_eval_env_like`, public as ``sb3_course.callbacks.make_eval_env_like``.
+constructs them before any env exists): :func:`make_eval_env_like`, public as ``sb3_course.callbacks.make_eval_env_like``
+(see docs/algorithms/callbacks.md).
 """
 
 import copy
@@ -164,22 +165,11 @@ def _mirror(wrapper: VecEnvWrapper, venv: VecEnv) -> VecEnv:
 def make_eval_env_like(training_env: VecEnv, seed: int | None = None) -> VecEnv:
     """
     A one-env eval ``VecEnv`` built like ``training_env``, for callbacks that must work from a bare zoo yml entry
-    (the zoo constructs them before any env exists).
-
-    **The gym env** comes from the first sub-env's spec (``training_env.get_attr("spec", indices=[0])``): ``gym.make``
-    re-applies the env kwargs, the time limit and the wrappers recorded in ``spec.additional_wrappers`` (those that
-    inherit from gymnasium's ``RecordConstructorArgs``, SB3's ``Monitor``, and wrappers constructed from the env
-    alone), in their order. When a wrapper's arguments were not recorded (SB3's ``AtariWrapper``, a custom wrapper
-    with parameters), re-applying its class would guess them, so the first sub-env of a ``DummyVecEnv`` is deep-copied
-    instead (its ``Monitor`` log files are not shared); for other ``VecEnv`` types (``SubprocVecEnv``) a
-    ``ValueError`` asks for ``eval_env=``. A ``Monitor`` is added when none is there, then a ``DummyVecEnv``.
-
-    **The vec wrappers** of the training env are mirrored, innermost first: ``VecNormalize`` (``training=False``,
-    ``norm_reward=False``, the same clipping; its observation statistics are copied now and should be synced again
-    before each evaluation, see :class:`QValueBiasCallback`), ``VecFrameStack`` (same ``n_stack`` and channel order),
-    ``VecTransposeImage`` and ``VecExtractDictObs``. Wrappers that keep the observations (``VecMonitor``,
-    ``VecCheckNan``, ...) are skipped. The observation and action spaces of the result must equal the training env's,
-    else ``ValueError``.
+    (the zoo constructs them before any env exists). The gym env is re-made from the first sub-env's spec with its
+    recorded wrappers, or copied from a ``DummyVecEnv`` where a wrapper's arguments are unknown; then a ``Monitor``,
+    a ``DummyVecEnv``, and the training env's vec wrappers that change observations, mirrored (``VecNormalize``
+    frozen, without reward normalization: sync its statistics before each evaluation with
+    :func:`sync_normalization`). The details, and when it refuses: docs/algorithms/callbacks.md.
 
     :param training_env: the training env (``model.get_env()``)
     :param seed: seed of the eval env's first reset (None: not seeded)

@@ -18,11 +18,16 @@ def epsilon_greedy(
         (called only when some observation explores)
     :return: a new array of actions
     """
-    actions = np.array(greedy_actions)
-    if not np.any(explore):
-        return actions
+    greedy_actions = np.asarray(greedy_actions)
     if callable(random_actions):
+        actions = greedy_actions.copy()
         indices = np.flatnonzero(explore)
-        actions[indices] = random_actions(len(indices))
+        if len(indices):
+            actions[indices] = random_actions(len(indices))
         return actions
-    return np.where(np.reshape(explore, (-1,) + (1,) * (actions.ndim - 1)), random_actions, actions).astype(actions.dtype)
+    explore = np.asarray(explore)
+    if explore.ndim != greedy_actions.ndim:
+        # one coin per row: broadcast it over the action's own axes
+        explore = explore.reshape(greedy_actions.shape[:1] + (1,) * (greedy_actions.ndim - 1))
+    # (no np.any shortcut: the tabular methods call this at every step, where each numpy call counts)
+    return np.where(explore, random_actions, greedy_actions).astype(greedy_actions.dtype, copy=False)

@@ -8,6 +8,7 @@ iterate ``q_net_target``.
 
 from typing import Any
 
+import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
@@ -18,7 +19,9 @@ from stable_baselines3.dqn.policies import DQNPolicy
 from torch import nn
 
 from sb3_course.common.cem import cem_maximize
+from sb3_course.common.obs import Observation
 from sb3_course.common.torch_layers import DQN2013CNN, cnn_extractor_kwargs
+from sb3_course.common.value_estimates import q_of_actions
 
 
 class FQIPolicy(DQNPolicy):
@@ -93,6 +96,23 @@ class FQIPolicy(DQNPolicy):
         :return: ``Q_phi(s, .)`` for every action, shape (batch, n_actions)
         """
         return self.q_net(obs)
+
+    def q_values_of(self, observations: Observation) -> np.ndarray:
+        """
+        :param observations: a batch of observations, as the env returns them
+        :return: ``Q_phi(s, .)`` for every action, shape (batch, n_actions)
+        """
+        obs_tensor, _ = self.obs_to_tensor(observations)
+        with th.no_grad():
+            return self.q_values(obs_tensor).cpu().numpy()
+
+    def action_value(self, observations: Observation, actions: np.ndarray) -> np.ndarray:
+        """
+        :param observations: a batch of observations, as the env returns them
+        :param actions: the actions taken in them, as the env receives them
+        :return: ``Q_phi(s_i, a_i)``, shape (batch,)
+        """
+        return q_of_actions(self.q_values_of(observations), actions)
 
 
 class CnnPolicy(FQIPolicy):
@@ -230,6 +250,18 @@ class CEMQPolicy(BasePolicy):
         """
         # forward(), not q1_forward(): the latter computes the features without gradient
         return self.q_net(obs, actions.float())[0].flatten()
+
+    def action_value(self, observations: Observation, actions: np.ndarray) -> np.ndarray:
+        """
+        :param observations: a batch of observations, as the env returns them
+        :param actions: the actions taken in them, in the env's bounds
+        :return: ``Q_phi(s_i, a_i)``, shape (batch,)
+        """
+        # the critic takes the actions scaled to [-1, 1]
+        scaled = th.as_tensor(self.scale_action(np.asarray(actions)), device=self.device)
+        obs_tensor, _ = self.obs_to_tensor(observations)
+        with th.no_grad():
+            return self.q_value(obs_tensor, scaled).cpu().numpy()
 
     def cem_argmax(self, obs: PyTorchObs, q_net: ContinuousCritic) -> tuple[th.Tensor, th.Tensor]:
         """

@@ -2,6 +2,7 @@
 Tabular SARSA (Rummery & Niranjan, 1994; named by Sutton, 1996), Sutton & Barto (2nd ed.) section 6.4.
 
 Paper: https://www.researchgate.net/publication/2500611_On-Line_Q-Learning_Using_Connectionist_Systems
+Docs: docs/algorithms/tabular.md
 """
 
 from typing import TypeVar
@@ -17,39 +18,19 @@ SelfSARSA = TypeVar("SelfSARSA", bound="SARSA")
 
 class SARSA(TabularAlgorithm):
     """
-    Tabular SARSA: on-policy TD control. The target uses the action ``a'`` that the epsilon-greedy policy
-    actually takes next, so the table learns the value of the behaviour policy itself:
+    Tabular SARSA: on-policy TD control. The target uses the action ``a'`` that the epsilon-greedy policy actually
+    takes next, so the table learns the value of the behaviour policy itself,
 
-    ``Q(s, a) <- Q(s, a) + alpha * (r + gamma * (1 - terminated) * Q(s', a') - Q(s, a))``
+    ``B(s') = Q(s', a')`` with ``a' ~ epsilon-greedy(Q(s', .))``
 
-    As in Sutton & Barto's box, ``a'`` is drawn from ``s'`` *before* ``Q(s, a)`` is updated and is the action taken
-    at the next step; where the episode was cut by a time limit, ``a'`` is drawn in the final state for the
-    bootstrap and a fresh action in the reset state. With a constant epsilon, SARSA learns the best
-    *epsilon-greedy* policy: on the cliff world, a path away from the edge (its exploration would fall in).
+    As in Sutton & Barto's box, ``a'`` is drawn in ``s'`` before ``Q(s, a)`` is updated and is the action taken at
+    the next step (a fresh one where a time limit cut the episode and the env is in its reset state). With a constant
+    epsilon, SARSA learns the best *epsilon-greedy* policy: on the cliff world, a path away from the edge.
 
-    The loop, the vectorised update of the ``n_envs`` transitions of a step and the handling of time limits are
-    those of :class:`~sb3_course.tabular.td.TabularAlgorithm`.
-
-    :param policy: The policy model to use (``"TabularPolicy"``)
-    :param env: The environment to learn from (if registered in Gym, can be str)
-    :param learning_rate: Step size ``alpha``, a float or a schedule of the progress remaining (from 1 to 0)
-    :param gamma: Discount factor
-    :param exploration_fraction: Fraction of the training over which epsilon decreases linearly (0: ``epsilon`` is
-        ``exploration_final_eps`` from the start)
-    :param exploration_initial_eps: Initial probability of a random action
-    :param exploration_final_eps: Final probability of a random action
-    :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
-        the reported success rate, mean episode length, and mean reward over
-    :param tensorboard_log: the log location for tensorboard (if None, no logging)
-    :param policy_kwargs: additional arguments to be passed to the policy on creation (``initial_q``)
-    :param verbose: Verbosity level: 0 for no output, 1 for info messages, 2 for debug messages
-    :param seed: Seed for the pseudo random generators
-    :param device: Ignored: the table lives on the CPU (see :class:`~sb3_course.tabular.td.TabularAlgorithm`)
-    :param _init_setup_model: Whether or not to build the network at the creation of the instance
+    The parameters are those of :class:`~sb3_course.tabular.td.TabularAlgorithm`.
     """
 
-    # the constructor and "TabularPolicy" alias are TabularAlgorithm's. a' of every env, drawn by the last update in
-    # the states _next_states (None: draw fresh actions)
+    # a' of every env, drawn by the last update in the states _next_states (None: draw fresh actions)
     _next_actions: np.ndarray | None = None
     _next_states: np.ndarray | None = None
 
@@ -69,11 +50,10 @@ class SARSA(TabularAlgorithm):
     def _behaviour_actions(self, states: np.ndarray) -> np.ndarray:
         if self._next_actions is None:
             return self._epsilon_greedy(states)
-        # a' was drawn in s' by the last update (the same array as the current states unless a time limit cut
-        # an episode: the fast path of every other step)
+        # a' drawn in s' by the last update; a fresh draw where the env is elsewhere now (reset after a time limit)
         if states is self._next_states:
+            # the same array unless a time limit cut an episode (skips 1.2 us of ~16 a step: docs/algorithms/tabular.md)
             return self._next_actions
-        # draw afresh where the env is elsewhere now (the reset state after a time limit, or a reset env)
         elsewhere = states != self._next_states
         if not elsewhere.any():
             return self._next_actions
@@ -82,9 +62,8 @@ class SARSA(TabularAlgorithm):
         return actions
 
     def _bootstrap_values(self, next_states: np.ndarray) -> np.ndarray:
-        # a' ~ epsilon-greedy(s'), drawn before the update and taken at the next step (on-policy target)
-        self._next_actions = self._step_epsilon_greedy(next_states)
-        self._next_states = next_states
+        # a' ~ epsilon-greedy(s'), drawn before the update and taken at the next step: Q(s', a')
+        self._next_actions, self._next_states = self._step_epsilon_greedy(next_states), next_states
         return self._q[next_states, self._next_actions]
 
     def learn(

@@ -1,7 +1,8 @@
 """
-The loop shared by the tabular temporal-difference control methods (Q-learning, SARSA, Expected SARSA):
-epsilon-greedy acting in every env of a ``VecEnv`` and one vectorised TD update of the ``n_envs`` transitions per
-step. Sutton & Barto, *Reinforcement Learning: An Introduction* (2nd ed.), chapter 6.
+The loop shared by the tabular TD control methods (Q-learning, SARSA, Expected SARSA), Sutton & Barto,
+*Reinforcement Learning: An Introduction* (2nd ed.), chapter 6. The three differ only in the bootstrap value ``B(s')``.
+
+Docs: docs/algorithms/tabular.md
 """
 
 from abc import abstractmethod
@@ -21,36 +22,40 @@ from stable_baselines3.common.utils import ConstantSchedule, LinearSchedule
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_course.common.checks import require as require_hyperparameter
+from sb3_course.common.exploration import epsilon_greedy
+from sb3_course.common.obs import final_observation, is_truncated
 from sb3_course.common.spaces import check_spaces
+from sb3_course.common.value_estimates import q_of_actions
 from sb3_course.tabular.policies import TabularPolicy
 
 SelfTabularAlgorithm = TypeVar("SelfTabularAlgorithm", bound="TabularAlgorithm")
 
 SUPPORTED_SPACES = (spaces.Discrete,)
 
-
 # steps planned at once by plan_steps
 PLAN_STEPS = 256
 
+# (progress remaining, epsilon, alpha, this step's exploration draws: (coins, random actions) of the n_envs envs)
+PlannedStep = tuple[float, float, float, tuple[np.ndarray, np.ndarray]]
 
-# (progress remaining, epsilon, alpha, this step's exploration: (coins, random actions) or None when no env explores)
-PlannedStep = tuple[float, float, float, tuple[np.ndarray, np.ndarray] | None]
+
+def uniform_actions(uniform: np.ndarray, n_actions: int) -> np.ndarray:
+    """:return: the uniformly random actions (table indices) that draws ``u ~ U[0, 1)`` stand for"""
+    # (rounding could reach n_actions when u is just below 1)
+    return np.minimum((uniform * n_actions).astype(np.int64), n_actions - 1)
 
 
 def plan_steps(model: "TabularAlgorithm", n_steps: int) -> Iterator[PlannedStep]:
     """
-    The schedules and the exploration draws of the next ``n_steps`` steps, computed in a few array operations:
-    a tabular method's per-step cost is numpy's per-call overhead on arrays of ``n_envs`` numbers, so the coins and
-    random actions of epsilon-greedy are drawn for many steps at once instead of by ~10 small calls per step.
-
-    Step ``k`` of the plan is the one that starts at ``num_timesteps + k * n_envs``: its progress remaining, epsilon
-    and alpha are exactly those SB3's per-step ``_update_current_progress_remaining`` and the schedules give.
+    The schedules and the epsilon-greedy draws of the next ``n_steps`` steps, in a few array operations.
+    Step ``k`` is the one that starts at ``num_timesteps + k * n_envs``: its progress remaining, epsilon and alpha
+    are exactly those of SB3's per-step ``_update_current_progress_remaining`` and the schedules.
 
     :param model: the algorithm, at the start of the first planned step
     :param n_steps: number of steps to plan
     :return: an iterator over the planned steps
     """
-    n_envs, n_actions = model.n_envs, model._n_actions
+    n_envs = model.n_envs
     starts = model.num_timesteps + n_envs * np.arange(n_steps)
     progress_remaining: list[float] = (1.0 - starts / model._total_timesteps).tolist()
     epsilons = [float(model.exploration_schedule(p)) for p in progress_remaining]
@@ -58,41 +63,20 @@ def plan_steps(model: "TabularAlgorithm", n_steps: int) -> Iterator[PlannedStep]
     # one draw for the coin and one for the random action of every env at every step
     uniform = np.random.random((n_steps, 2, n_envs))
     explore = uniform[:, 0] < np.array(epsilons)[:, None]
-    # (rounding could reach n_actions when u is just below 1)
-    random_actions = np.minimum((uniform[:, 1] * n_actions).astype(np.int64), n_actions - 1)
-    any_explore = [bool(any_k) for any_k in np.any(explore, axis=1).tolist()]
-    exploration = [(explore[k], random_actions[k]) if any_k else None for k, any_k in enumerate(any_explore)]
-    return iter(list(zip(progress_remaining, epsilons, alphas, exploration, strict=True)))
+    exploration = zip(explore, uniform_actions(uniform[:, 1], model._n_actions), strict=True)
+    return zip(progress_remaining, epsilons, alphas, exploration, strict=True)
 
 
 class TabularAlgorithm(BaseAlgorithm):
     """
-    Base of the tabular TD control methods. At every step, in each of the ``n_envs`` envs, it takes the
-    epsilon-greedy action ``a`` in ``s``, observes ``r, s'`` and moves the table towards the method's target:
+    Base of the tabular TD control methods: epsilon-greedy acting in each of the ``n_envs`` envs, then one TD
+    update of the step's transitions towards the method's target,
 
     ``Q(s, a) <- Q(s, a) + alpha * (r + gamma * (1 - terminated) * B(s') - Q(s, a))``
 
-    where the bootstrap value ``B(s')`` is what distinguishes the methods (``max_a' Q(s', a')`` for Q-learning,
-    ``Q(s', a')`` of the next action for SARSA, its expectation for Expected SARSA).
-
-    **Why ``BaseAlgorithm`` with its own ``learn()``** (as sb3-contrib's ARS): ``OffPolicyAlgorithm`` would bring a
-    replay buffer, ``train_freq`` / ``gradient_steps`` and an optimizer, none of which a tabular method has (an
-    update per transition, in closed form); ``OnPolicyAlgorithm`` collects ``n_steps`` before updating. The loop
-    here fires the callbacks at their usual places, keeps SB3's counters (``num_timesteps``, ``_episode_num``,
-    ``_n_updates``, ``_last_obs``) and logs through SB3's own ``dump_logs`` (``time/``, ``rollout/`` keys).
-
-    **Vectorised update**: the ``n_envs`` TD errors of a step are computed from the table as it was before the
-    step (like a minibatch), then applied in one scatter (``np.add.at``). Envs that visited the same ``(s, a)``
-    pair in the same step move it once, by ``alpha`` times the *mean* of their TD errors: the pair gets the mean
-    target (summing the errors instead would move it by ``k * alpha`` for ``k`` duplicates, and overshoot
-    when ``k * alpha > 1``). With one env this is the textbook update.
-
-    **Truncation is not termination**: ``B(s')`` is dropped only when the episode terminated; when a time limit cut
-    it off, the final observation (``infos[i]["terminal_observation"]``, not the reset one) is bootstrapped
-    (SB3 #284, the ``timeouts`` of the replay buffer).
-
-    The per-step path uses only numpy (the Q-table is a numpy view of the policy's parameter): no torch call; the
-    schedules and the epsilon-greedy draws are planned ``PLAN_STEPS`` steps at a time (:func:`plan_steps`).
+    where the bootstrap value ``B(s')`` is all a subclass defines. Episodes cut by a time limit are bootstrapped from
+    their final state. A ``BaseAlgorithm`` with its own ``learn()``, as sb3-contrib's ARS: there is no replay buffer,
+    rollout or optimizer. Notes: docs/algorithms/tabular.md
 
     :param policy: The policy model to use (``"TabularPolicy"``)
     :param env: The environment to learn from (if registered in Gym, can be str)
@@ -118,6 +102,11 @@ class TabularAlgorithm(BaseAlgorithm):
     policy: TabularPolicy
     exploration_schedule: Schedule
     exploration_rate: float
+    # the numpy view of the policy's table and its flat view, attached by learn()
+    _q: np.ndarray
+    _q_flat: np.ndarray
+    # this step's planned epsilon-greedy draws, set by _step
+    _step_exploration: tuple[np.ndarray, np.ndarray]
 
     def __init__(
         self,
@@ -144,7 +133,7 @@ class TabularAlgorithm(BaseAlgorithm):
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
             verbose=verbose,
-            device="cpu",  # the table is a CPU tensor shared with a numpy view (see the class docstring)
+            device="cpu",  # the table is a CPU tensor shared with a numpy view
             support_multi_env=True,
             seed=seed,
             use_sde=False,  # not used: discrete actions
@@ -188,11 +177,10 @@ class TabularAlgorithm(BaseAlgorithm):
         self._td_error_sum, self._n_updates_at_dump = 0.0, self._n_updates
         self._alpha = self.lr_schedule(1.0)
         self._plan: Iterator[PlannedStep] = iter(())
-        self._step_exploration: tuple[np.ndarray, np.ndarray] | None = None
 
     def _excluded_save_params(self) -> list[str]:
-        # _q and _q_flat are views of the policy's parameter (saved in policy.pth), re-attached at each learn();
-        # the plan belongs to one learn() call
+        # _q and _q_flat are views of the policy's parameter (saved in policy.pth), re-attached at each learn(); the
+        # plan and its current step belong to one learn() call
         return [*super()._excluded_save_params(), "_q", "_q_flat", "_plan", "_step_exploration"]
 
     def q_values(self, observations: int | np.ndarray | list[int]) -> np.ndarray:
@@ -207,6 +195,20 @@ class TabularAlgorithm(BaseAlgorithm):
             raise ValueError(f"Observations {obs.tolist()} are not all in the observation space {self.observation_space}")
         with th.no_grad():
             return self.policy.q_values(th.as_tensor(obs, device=self.device)).cpu().numpy()
+
+    def action_value(self, observations: int | np.ndarray | list[int], actions: int | np.ndarray | list[int]) -> np.ndarray:
+        """
+        The table's ``Q(s_i, a_i)`` (the value-estimate protocol of the callbacks).
+
+        :param observations: a batch of observations as the env gives them (integers of the observation space)
+        :param actions: the actions taken in them as the env receives them (integers of the action space, ``start``
+            included)
+        :return: ``Q(s_i, a_i)``, shape ``(batch,)``
+        """
+        q_values, actions = self.q_values(observations), np.asarray(actions).reshape(-1)
+        if len(actions) != len(q_values) or not all(self.action_space.contains(a) for a in actions.tolist()):
+            raise ValueError(f"Expected one action of {self.action_space} per observation, got {actions.tolist()}")
+        return q_of_actions(q_values, actions, self._action_start)
 
     def predict(
         self,
@@ -230,49 +232,38 @@ class TabularAlgorithm(BaseAlgorithm):
             return actions, state
         explore = np.random.random(actions.shape) < self.exploration_rate
         random_actions = np.random.randint(self._n_actions, size=actions.shape) + self._action_start
-        return np.where(explore, random_actions, actions).astype(actions.dtype), state
+        return epsilon_greedy(actions, explore, random_actions), state
 
     def _epsilon_greedy(self, states: np.ndarray) -> np.ndarray:
         """
-        Epsilon-greedy actions with fresh draws (for any batch of states; the per-step path uses
-        :meth:`_step_epsilon_greedy`).
-
-        :param states: table indices of the states, ``(batch,)``
-        :return: epsilon-greedy actions (table indices), ``(batch,)``
+        :param states: table indices of any batch of states, ``(batch,)``
+        :return: epsilon-greedy actions (table indices) with fresh draws (the per-step path uses the planned ones)
         """
-        actions = self._q[states].argmax(axis=1)
         uniform = np.random.random((2, len(states)))
-        explore = uniform[0] < self.exploration_rate
-        random_actions = np.minimum((uniform[1] * self._n_actions).astype(np.int64), self._n_actions - 1)
-        return np.where(explore, random_actions, actions)
+        return epsilon_greedy(
+            self._q[states].argmax(axis=1), uniform[0] < self.exploration_rate, uniform_actions(uniform[1], self._n_actions)
+        )
 
     def _step_epsilon_greedy(self, states: np.ndarray) -> np.ndarray:
         """
-        Epsilon-greedy actions for the ``n_envs`` envs with this step's planned draws (see :func:`plan_steps`);
-        call it once per step.
-
         :param states: table indices of one state per env, ``(n_envs,)``
-        :return: epsilon-greedy actions (table indices), ``(n_envs,)``
+        :return: epsilon-greedy actions (table indices) with this step's planned draws: call it once per step
         """
-        actions = self._q[states].argmax(axis=1)
-        if self._step_exploration is None:
-            return actions
         explore, random_actions = self._step_exploration
-        return np.where(explore, random_actions, actions)
+        return epsilon_greedy(self._q[states].argmax(axis=1), explore, random_actions)
 
-    @abstractmethod
     def _behaviour_actions(self, states: np.ndarray) -> np.ndarray:
         """
         :param states: table indices of the current states of the envs
-        :return: the actions to take now (table indices)
+        :return: the actions to take now (table indices): epsilon-greedy in the table updated by the previous step
         """
+        return self._step_epsilon_greedy(states)
 
     @abstractmethod
     def _bootstrap_values(self, next_states: np.ndarray) -> np.ndarray:
         """
         :param next_states: table indices of ``s'``, see :meth:`train`
-        :return: the method's ``B(s')``, ``(n_envs,)``, from the table before this step's update: a new float64
-            array (``train`` turns it into the TD errors in place)
+        :return: the method's ``B(s')``, ``(n_envs,)``, from the table before this step's update
         """
 
     def train(
@@ -284,81 +275,63 @@ class TabularAlgorithm(BaseAlgorithm):
         terminated: np.ndarray | None,
     ) -> np.ndarray:
         """
-        One TD update from the ``n_envs`` transitions of a step (table indices):
-        ``Q(s, a) += alpha * mean over the envs at (s, a) of [r + gamma (1 - terminated) B(s') - Q(s, a)]``.
+        One TD update from the ``n_envs`` transitions of a step (table indices). Envs that visited the same
+        ``(s, a)`` move it once, by ``alpha`` times the mean of their TD errors (docs/algorithms/tabular.md).
 
         :param states: ``s``, ``(n_envs,)``
         :param actions: ``a``
         :param rewards: ``r``
         :param next_states: ``s'``: the state after the step, the final one where a time limit cut the episode;
-            where the episode terminated, ``B(s')`` is not used and this is the reset state (see :meth:`_step`)
+            where the episode terminated, ``B(s')`` is not used and this is the reset state
         :param terminated: the episode terminated (False where a time limit truncated it); None: no episode ended
         :return: the TD errors, ``(n_envs,)``
         """
-        q_flat = self._q_flat
-        flat = states * self._n_actions + actions
-        td_errors = self._bootstrap_values(next_states)
-        td_errors *= self.gamma
-        if terminated is not None:
-            # 1-step TD target: nothing is bootstrapped after a true termination (truncated episodes are)
-            td_errors[terminated] = 0.0
-        # (in place: the bootstrap array becomes r + gamma * B(s') - Q(s, a))
-        td_errors += rewards
-        td_errors -= q_flat[flat]
-        # duplicated (s, a) pairs share the step: each gets alpha * (its TD error) / (number of duplicates)
-        steps = td_errors / np.bincount(flat)[flat]
-        steps *= self._alpha
-        np.add.at(q_flat, flat, steps)
+        # Q(s, a) = q_flat[pairs]: one flat index to read, count duplicates, scatter (0.6-1 us/step less than q[s, a])
+        q_flat, pairs = self._q_flat, states * self._n_actions + actions
+        # 1 - terminated (None: no episode ended at this step)
+        not_terminal = 1.0 if terminated is None else 1.0 - terminated
+        # 1-step TD error r + gamma * (1 - terminated) * B(s') - Q(s, a), all from the table before the step
+        td_errors = rewards + self.gamma * not_terminal * self._bootstrap_values(next_states) - q_flat[pairs]
+        # Q(s, a) += alpha * TD error, shared by the k envs at the same (s, a): each adds 1/k of its step
+        np.add.at(q_flat, pairs, self._alpha * (td_errors / np.bincount(pairs)[pairs]))
         return td_errors
-
-    @staticmethod
-    def _final_observations(
-        new_obs: np.ndarray, dones: np.ndarray, infos: list[dict[str, Any]]
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """
-        :return: ``s'`` of every env (the final observation, not the reset one, where a time limit cut the
-            episode) and whether the episode *terminated*
-        """
-        truncated = [idx for idx in np.flatnonzero(dones).tolist() if infos[idx].get("TimeLimit.truncated", False)]
-        next_obs, terminated = new_obs.copy(), dones.copy()
-        for idx in truncated:
-            # truncation is not termination: bootstrap from the final state (SB3 #284)
-            next_obs[idx] = infos[idx]["terminal_observation"]
-            terminated[idx] = False
-        return next_obs, terminated
 
     def _step(self, env: VecEnv, callback: BaseCallback, log_interval: int | None) -> bool:
         """
         One step of every env, then the TD update of its ``n_envs`` transitions.
 
-        Where an episode terminated, ``B(s')`` is multiplied by 0, so ``next_states`` keeps the reset state there
-        (no copy of the terminal observation on the hot path; SARSA draws the next episode's first action in it).
-
         :return: False if a callback stopped training
         """
         planned = next(self._plan, None)
         if planned is None:
+            # epsilon-greedy draws planned PLAN_STEPS steps ahead: Q-learning at 0.80-0.84 of the env's speed instead
+            # of 0.73-0.77 with per-step draws (docs/benchmarks.md, tabular throughput)
             self._plan = plan_steps(self, PLAN_STEPS)
             planned = next(self._plan)
-        # this step's progress remaining, epsilon, alpha and exploration draws
         self._current_progress_remaining, self.exploration_rate, self._alpha, self._step_exploration = planned
-        obs_start = self._observation_start
-        last_obs: np.ndarray = self._last_obs  # type: ignore[assignment]
+        # table indices; no subtraction where the space starts at 0 (1.4-1.7 us of ~18 a step: docs/algorithms/tabular.md)
+        obs_start, last_obs = self._observation_start, self._last_obs
+        assert isinstance(last_obs, np.ndarray)
         states = last_obs - obs_start if obs_start else last_obs
         actions = self._behaviour_actions(states)
-        new_obs, rewards, dones, infos = env.step(actions + self._action_start if self._action_start else actions)
+        # the actions as the env takes them (no addition where the space starts at 0, as above)
+        env_actions = actions + self._action_start if self._action_start else actions
+        new_obs, rewards, dones, infos = env.step(env_actions)
         assert isinstance(new_obs, np.ndarray)
         self.num_timesteps += env.num_envs
 
-        n_done = int(np.count_nonzero(dones))
         next_obs, terminated = new_obs, None
-        if n_done:
-            done_infos = [infos[idx] for idx in np.flatnonzero(dones).tolist()]
+        ended = dones.nonzero()[0].tolist()
+        if ended:
             terminated = dones
-            if any(info.get("TimeLimit.truncated", False) for info in done_infos):
-                next_obs, terminated = self._final_observations(new_obs, dones, infos)
+            truncated = [idx for idx in ended if is_truncated(infos[idx])]
+            if truncated:
+                # truncation is not termination: bootstrap from the final state, not the reset one (SB3 #284)
+                next_obs, terminated = new_obs.copy(), dones.copy()
+                next_obs[truncated] = [final_observation(infos[idx]) for idx in truncated]
+                terminated[truncated] = False
             # (the Monitor's episode info and is_success only come with the last step of an episode)
-            self._update_info_buffer(done_infos, [True] * n_done)  # type: ignore[arg-type]
+            self._update_info_buffer([infos[idx] for idx in ended], [True] * len(ended))  # type: ignore[arg-type]
         next_states = next_obs - obs_start if obs_start else next_obs
         td_errors = self.train(states, actions, rewards, next_states, terminated)
         self._n_updates += 1
@@ -372,8 +345,7 @@ class TabularAlgorithm(BaseAlgorithm):
         # an EvalCallback's predict() switched the policy to eval mode
         if not self.policy.training:
             self.policy.set_training_mode(True)
-        if n_done:
-            self._count_episodes(n_done, log_interval)
+        self._count_episodes(len(ended), log_interval)
         return True
 
     def _count_episodes(self, n_done: int, log_interval: int | None) -> None:
@@ -405,22 +377,12 @@ class TabularAlgorithm(BaseAlgorithm):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfTabularAlgorithm:
-        """
-        Return a trained model.
-
-        :param total_timesteps: The total number of samples (env steps) to train on
-        :param callback: callback(s) called at every step with state of the algorithm.
-        :param log_interval: The number of episodes before logging (None: never)
-        :param tb_log_name: the name of the run for TensorBoard logging
-        :param reset_num_timesteps: whether or not to reset the current timestep number (used in logging)
-        :param progress_bar: Display a progress bar using tqdm and rich.
-        :return: the trained model
-        """
         total_timesteps, callback = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
         assert self.env is not None
-        # the numpy view of the policy's table that the steps update in place
+        # numpy, not torch, on the per-step path: a step is ~20 numpy calls of 0.5-1 us on n_envs numbers, the floor
+        # measured in docs/benchmarks.md (tabular throughput); this view writes into the policy's parameter
         self._q = self.policy.numpy_table()
         self._q_flat = self._q.reshape(-1)
         # planned for this call's total_timesteps

@@ -1,0 +1,72 @@
+"""
+Saved models of any SB3-family algorithm (Stable-Baselines3, sb3-contrib, ours), loaded from their zip to act with:
+the collection policy of FQI, given as ``"ALGO:PATH"`` or ``"PATH"``.
+"""
+
+import importlib
+import inspect
+import json
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
+# where the ``ALGO`` of ``"ALGO:PATH"`` is looked up, imported by name when needed (common/ imports no algorithm folder)
+ALGORITHM_PACKAGES = ("stable_baselines3", "sb3_contrib", "sb3_course.reinforce", "sb3_course.fqi", "sb3_course.tabular")
+
+
+def algorithm_classes(package_name: str) -> dict[str, type[BaseAlgorithm]]:
+    """
+    :param package_name: a package that exports algorithms (``stable_baselines3``, ``sb3_course.fqi``, ...)
+    :return: its concrete ``BaseAlgorithm`` classes (in ``__all__`` if it has one), by lower-case name
+    """
+    package = importlib.import_module(package_name)
+    names = getattr(package, "__all__", dir(package))
+    classes = {name: getattr(package, name) for name in names}
+    return {
+        name.lower(): cls
+        for name, cls in classes.items()
+        if isinstance(cls, type) and issubclass(cls, BaseAlgorithm) and not inspect.isabstract(cls)
+    }
+
+
+def split_model_spec(spec: str | Path) -> tuple[str, Path]:
+    """:return: ``(ALGO, PATH)`` of ``"ALGO:PATH"``, or ``("", PATH)`` of a ``"PATH"`` alone"""
+    algo_name, _, path_name = str(spec).rpartition(":") if ":" in str(spec) else ("", "", str(spec))
+    return algo_name, Path(path_name)
+
+
+def load_collection_model(spec: str | Path, device: th.device | str = "cpu") -> BaseAlgorithm:
+    """
+    Load a saved SB3-family model to collect data with.
+
+    :param spec: ``"ALGO:PATH"`` (``ALGO`` a class name of stable_baselines3, sb3_contrib or sb3_course, any case,
+        e.g. ``"ppo:logs/ppo.zip"``), or a ``PATH`` alone, whose algorithm is then found from the module of the saved
+        policy class (``stable_baselines3.dqn.policies`` -> ``DQN``)
+    :param device: device to load it on
+    :return: the model, loaded with a replay buffer of size 1 (it only acts)
+    """
+    algo_name, path = split_model_spec(spec)
+    if not path.is_file():
+        raise ValueError(f"No saved model {str(path)!r}: expected the path of a saved model ('ALGO:PATH' or 'PATH')")
+    if algo_name:
+        candidates: dict[str, type[BaseAlgorithm]] = {}
+        for package_name in ALGORITHM_PACKAGES:
+            candidates.update(algorithm_classes(package_name))
+        if algo_name.lower() not in candidates:
+            raise ValueError(f"Unknown algorithm {algo_name!r} in collection_policy; known: {', '.join(sorted(candidates))}")
+        algo_class = candidates[algo_name.lower()]
+    else:
+        with zipfile.ZipFile(path) as archive:
+            module_name = json.loads(archive.read("data"))["policy_class"]["__module__"]
+        # the algorithm is the one of the policy's package: stable_baselines3.dqn.policies -> stable_baselines3.dqn
+        found = list(algorithm_classes(module_name.rsplit(".", 1)[0]).values())
+        if len(found) != 1:
+            raise ValueError(f"Cannot tell which algorithm saved {str(path)!r} (its policy comes from {module_name}): "
+                             f"use collection_policy='ALGO:{path}', e.g. 'ppo:{path}', or pass the loaded model")  # fmt: skip
+        algo_class = found[0]
+    kwargs: dict[str, Any] = {"buffer_size": 1} if issubclass(algo_class, OffPolicyAlgorithm) else {}
+    return algo_class.load(path, device=device, **kwargs)
