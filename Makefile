@@ -17,7 +17,7 @@ $(VENV)/.installed: $(BIN)/python pyproject.toml
 	touch $@
 
 $(VENV)/.installed-test: $(VENV)/.installed pyproject.toml
-	$(BIN)/pip install "$(TORCH_PIN)" -e ".[test,box2d,ray]"
+	$(BIN)/pip install "$(TORCH_PIN)" -e ".[test,box2d,ray,postgres]"
 	touch $@
 
 train: $(VENV)/.installed

@@ -118,11 +118,47 @@ def _shrink_replay_buffer(argv: list[str]) -> Iterator[None]:
         ALGOS[algo] = algo_class
 
 
+def _usage_error(prog: str, message: str) -> NoReturn:
+    """Exit as argparse does on a usage error: one line on stderr, exit code 2."""
+    print(f"{prog}: error: {message}", file=sys.stderr)
+    sys.exit(2)
+
+
+def _pop_seeds_per_trial(prog: str, argv: list[str]) -> tuple[int | None, list[str]]:
+    """
+    Remove our ``--seeds-per-trial K`` from the zoo train arguments (the zoo's parser does not know it).
+
+    :param prog: program name for the error message
+    :param argv: the zoo train arguments
+    :return: K (None when absent) and the remaining arguments
+    """
+    names = ("--seeds-per-trial",)
+    if argv and argv[-1] in names:
+        _usage_error(prog, "argument --seeds-per-trial: expected one integer K >= 1")
+    value, argv = _pop_option(argv, names)
+    if value is None:
+        return None, argv
+    try:
+        seeds_per_trial = int(value)
+    except ValueError:
+        seeds_per_trial = 0
+    if seeds_per_trial < 1:
+        _usage_error(prog, f"argument --seeds-per-trial: expected one integer K >= 1, got {value!r}")
+    return seeds_per_trial, argv
+
+
 def _train(prog: str, argv: list[str]) -> None:
     from rl_zoo3.train import train
 
-    with _zoo_argv(prog, _with_default_conf(argv)):
-        train()
+    from sb3_course.tuning import TuningOptionError, tuning_experiments
+
+    # Our addition for -optimize: `--seeds-per-trial K` (see sb3_course.tuning)
+    seeds_per_trial, argv = _pop_seeds_per_trial(prog, argv)
+    with _zoo_argv(prog, _with_default_conf(argv)), tuning_experiments(seeds_per_trial):
+        try:
+            train()
+        except TuningOptionError as error:
+            _usage_error(prog, str(error))
 
 
 def _enjoy(prog: str, argv: list[str]) -> None:
@@ -233,7 +269,11 @@ def _compare(prog: str, argv: list[str]) -> None:
 
 
 COMMANDS: dict[str, Command] = {
-    "train": Command(_train, "train an agent (rl_zoo3.train, our hyperparams/<algo>.yml by default for our algorithms)"),
+    "train": Command(
+        _train,
+        "train an agent (rl_zoo3.train, our hyperparams/<algo>.yml by default for our algorithms; "
+        "-optimize also takes --seeds-per-trial K)",
+    ),
     "enjoy": Command(_enjoy, "run a trained agent (rl_zoo3.enjoy)"),
     "record-video": Command(_record_video, "record a video of a trained agent (rl_zoo3.record_video)"),
     "plot-train": Command(_plot_train, "plot training curves (rl_zoo3.plots.plot_train, plus -o/--output FILE to save)"),

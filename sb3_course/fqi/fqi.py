@@ -285,8 +285,9 @@ class FQI(OffPolicyAlgorithm):
             self.logger.record("train/target_mean", targets.mean().item())
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/n_iterations", self._n_iterations)
-        self.logger.record("train/loss", float(np.mean(losses)))
-        self.logger.record("train/q_mean", float(np.mean(q_means)))
+        if losses:
+            self.logger.record("train/loss", float(np.mean(losses)))
+            self.logger.record("train/q_mean", float(np.mean(q_means)))
         return continue_training
 
     def learn(
