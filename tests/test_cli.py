@@ -1,40 +1,42 @@
 """
-Tests of the ``sb3-course`` launcher: the real entry points (``sb3-course`` script, ``python -m sb3_course``)
-in subprocesses with tiny budgets, plus in-process checks of the zoo registration.
+The ``sb3-course`` launcher through its real entry points (the ``sb3-course`` script, ``python -m sb3_course``) in
+subprocesses with tiny budgets: ``train`` / ``enjoy`` / ``record-video`` / the plots / ``-optimize`` for our
+algorithms and a stock one, FQI's ``collect`` then offline ``train``, and the course's callbacks from a yml
+``callback:`` entry. Minari datasets go to a temporary ``MINARI_DATASETS_PATH``. (In-process checks of the zoo
+registration, the hyperparameter files and the samplers: test_zoo.py.)
 """
 
 import csv
 import importlib.util
-import inspect
+import json
 import os
 import shutil
 import subprocess
 import sys
+import textwrap
 import zipfile
 from pathlib import Path
+from typing import Any
 
+import gymnasium as gym
+import numpy as np
 import pytest
 import yaml
+from helpers import dataset_episodes, headless_env, output, run_module
+
+from sb3_course import SARSA, ExpectedSARSA, QLearning
+from sb3_course.offline.datasets import load_dataset
+from sb3_course.zoo import default_conf_file
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = Path(sys.executable).parent / "sb3-course"
-PYTHON_M = [sys.executable, "-m", "sb3_course"]
-HYPERPARAMS_FILE = REPO_ROOT / "hyperparams" / "reinforce.yml"
-# Keys of a zoo hyperparameter entry that the zoo consumes itself (not passed to the algorithm's constructor)
-ZOO_KEYS = {"n_timesteps", "n_envs", "policy", "normalize", "env_wrapper", "vec_env_wrapper", "frame_stack", "callback"}
 TRAIN_TINY = ["--env", "CartPole-v1", "-n", "600", "--eval-freq", "300", "--eval-episodes", "2", "--num-threads", "1"]
-
-
-def _env() -> dict[str, str]:
-    # Headless and single-threaded, whatever the developer's shell has
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "MPLBACKEND")}
-    env.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    return env
+THREADS = ["--num-threads", "1"]
 
 
 def _command(via_module: bool) -> list[str]:
     if via_module:
-        return list(PYTHON_M)
+        return [sys.executable, "-m", "sb3_course"]
     if not SCRIPT.is_file():
         pytest.skip(f"console script not installed next to {sys.executable}")
     return [str(SCRIPT)]
@@ -46,13 +48,20 @@ def run_cli(*args: str, cwd: Path, via_module: bool = False, timeout: float = 12
 
     :return: the finished process, stdout and stderr as text
     """
-    return subprocess.run(
-        [*_command(via_module), *args], cwd=cwd, env=_env(), capture_output=True, text=True, timeout=timeout, check=False
-    )
+    return run_module(*args, cwd=cwd, command=_command(via_module), timeout=timeout)
 
 
-def _out(proc: subprocess.CompletedProcess) -> str:
-    return f"--- stdout\n{proc.stdout}\n--- stderr\n{proc.stderr}"
+def minari_env(root: Path) -> dict[str, str]:
+    """The environment of a subprocess whose Minari datasets live in ``root/minari``."""
+    return headless_env(MINARI_DATASETS_PATH=str(root / "minari"))
+
+
+def run_with_datasets(*args: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess:
+    """``python -m sb3_course ARGS``, its Minari datasets in ``cwd/minari``."""
+    return run_module(*args, cwd=cwd, env=minari_env(cwd), timeout=timeout)
+
+
+# ---- the commands ---------------------------------------------------------------------------------------------------
 
 
 def _loaded_conf(stdout: str) -> Path:
@@ -71,11 +80,13 @@ def _train_two_runs(root: Path) -> list[str]:
     for seed in (0, 1):
         # Separate log folders while running (the zoo picks the run id when it starts), merged afterwards
         cmd = [*_command(False), "train", "--algo", "reinforce", *TRAIN_TINY, "--seed", str(seed), "-f", f"logs{seed}"]
-        procs.append(subprocess.Popen(cmd, cwd=root, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+        procs.append(
+            subprocess.Popen(cmd, cwd=root, env=headless_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        )
     stdouts = []
     for proc in procs:
         stdout, stderr = proc.communicate(timeout=120)
-        assert proc.returncode == 0, _out(subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr))
+        assert proc.returncode == 0, output(subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr))
         stdouts.append(stdout)
     logs = root / "logs" / "reinforce"
     logs.mkdir(parents=True)
@@ -112,7 +123,7 @@ def test_help_lists_commands(tmp_path: Path) -> None:
     from sb3_course.cli import COMMANDS
 
     proc = run_cli("--help", cwd=tmp_path)
-    assert proc.returncode == 0, _out(proc)
+    assert proc.returncode == 0, output(proc)
     for name in ("train", "enjoy", "record-video", "plot-train", "all-plots", "plot-from-file"):
         assert name in COMMANDS
         assert f"    {name}" in proc.stdout
@@ -121,14 +132,14 @@ def test_help_lists_commands(tmp_path: Path) -> None:
 
 def test_unknown_command(tmp_path: Path) -> None:
     proc = run_cli("trian", "--algo", "reinforce", cwd=tmp_path, via_module=True)
-    assert proc.returncode == 2, _out(proc)
+    assert proc.returncode == 2, output(proc)
     assert "unknown command 'trian'" in proc.stderr
     assert "train, enjoy, record-video, plot-train, all-plots, plot-from-file" in proc.stderr
 
 
 def test_unknown_algo_lists_ours_and_stock(tmp_path: Path) -> None:
     proc = run_cli("train", "--algo", "nosuchalgo", "--env", "CartPole-v1", cwd=tmp_path, via_module=True)
-    assert proc.returncode == 2, _out(proc)
+    assert proc.returncode == 2, output(proc)
     assert "sb3-course train: error: argument --algo: invalid choice: 'nosuchalgo'" in proc.stderr
     assert "'reinforce'" in proc.stderr
     assert "'dqn'" in proc.stderr
@@ -160,7 +171,7 @@ def test_train_stock_algo_keeps_zoo_hyperparams(tmp_path: Path) -> None:
         "train", "--algo", "dqn", "--env", "CartPole-v1", "-n", "300", "--eval-freq", "-1", "--num-threads", "1",
         "--seed", "0", "-f", "logs", cwd=tmp_path,
     )  # fmt: skip
-    assert proc.returncode == 0, _out(proc)
+    assert proc.returncode == 0, output(proc)
     spec = importlib.util.find_spec("rl_zoo3")
     assert spec is not None and spec.origin is not None
     zoo_file = Path(spec.origin).parent / "hyperparams" / "dqn.yml"
@@ -176,7 +187,7 @@ def test_train_explicit_conf_file_wins(tmp_path: Path) -> None:
         "train", "--algo=reinforce", "--env", "CartPole-v1", "--eval-freq", "-1", "--num-threads", "1", "--seed", "0",
         "-f", "logs", "-conf", str(conf), cwd=tmp_path,
     )  # fmt: skip
-    assert proc.returncode == 0, _out(proc)
+    assert proc.returncode == 0, output(proc)
     assert _loaded_conf(proc.stdout) == conf
     with open(tmp_path / "logs" / "reinforce" / "CartPole-v1_1" / "CartPole-v1" / "config.yml") as f:
         assert dict(yaml.load(f, Loader=yaml.UnsafeLoader)) == entry
@@ -188,7 +199,7 @@ def test_enjoy(trained: tuple[Path, list[str]]) -> None:
         "enjoy", "--algo", "reinforce", "--env", "CartPole-v1", "-f", "logs", "--no-render", "-n", "300", "--exp-id", "1",
         cwd=root,
     )  # fmt: skip
-    assert proc.returncode == 0, _out(proc)
+    assert proc.returncode == 0, output(proc)
     assert f"Loading {Path('logs', 'reinforce', 'CartPole-v1_1', 'CartPole-v1.zip')}" in proc.stdout
     assert "Mean reward:" in proc.stdout
 
@@ -200,8 +211,8 @@ def test_record_video(trained: tuple[Path, list[str]], tmp_path: Path) -> None:
         "record-video", "--algo", "reinforce", "--env", "CartPole-v1", "-f", "logs", "-n", "20", "--exp-id", "1",
         "-o", str(videos), cwd=root,
     )  # fmt: skip
-    assert proc.returncode == 0, _out(proc)
-    assert len(list(videos.glob("*.mp4"))) == 1, _out(proc)
+    assert proc.returncode == 0, output(proc)
+    assert len(list(videos.glob("*.mp4"))) == 1, output(proc)
 
 
 def test_optimize_then_train_from_trial(tmp_path: Path) -> None:
@@ -211,10 +222,10 @@ def test_optimize_then_train_from_trial(tmp_path: Path) -> None:
         "--n-evaluations", "1", "--n-jobs", "1", "--sampler", "random", "--pruner", "none", "--no-optim-plots",
         "--num-threads", "1", "--seed", "0", "-f", "logs", *study, cwd=tmp_path,
     )  # fmt: skip
-    assert proc.returncode == 0, _out(proc)
+    assert proc.returncode == 0, output(proc)
     assert "Number of finished trials:  2" in proc.stdout
     reports = list((tmp_path / "logs" / "reinforce").glob("report_CartPole-v1_2-trials-600-random-none_*.csv"))
-    assert len(reports) == 1, _out(proc)
+    assert len(reports) == 1, output(proc)
     with open(reports[0]) as f:
         rows = list(csv.DictReader(f))
     assert [row["state"] for row in rows] == ["COMPLETE", "COMPLETE"]
@@ -225,7 +236,7 @@ def test_optimize_then_train_from_trial(tmp_path: Path) -> None:
         "train", "--algo", "reinforce", "--env", "CartPole-v1", "-n", "200", "--eval-freq", "-1", "--num-threads", "1",
         "--seed", "0", "-f", "logs", *study, "--trial-id", "1", cwd=tmp_path,
     )  # fmt: skip
-    assert proc.returncode == 0, _out(proc)
+    assert proc.returncode == 0, output(proc)
     assert "Loading from Optuna study..." in proc.stdout
     # (the optimization run took CartPole-v1_1: the zoo creates a run folder even when optimizing)
     (log_path,) = [line.split(":", 1)[1].strip() for line in proc.stdout.splitlines() if line.startswith("Log path:")]
@@ -242,7 +253,7 @@ def test_plot_train_headless(trained: tuple[Path, list[str]], tmp_path: Path) ->
     proc = run_cli(
         "plot-train", "--algo", "reinforce", "--env", "CartPole-v1", "-f", "logs", "-w", "5", "-o", str(figure), cwd=root
     )
-    assert proc.returncode == 0, _out(proc)
+    assert proc.returncode == 0, output(proc)
     assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert f"Saved figure to {figure}" in proc.stdout
 
@@ -253,212 +264,295 @@ def test_all_plots_then_plot_from_file(trained: tuple[Path, list[str]], tmp_path
     proc = run_cli(
         "all-plots", "-a", "reinforce", "-e", "CartPole-v1", "-f", "logs", "-o", str(results), "--no-display", cwd=root
     )
-    assert proc.returncode == 0, _out(proc)
+    assert proc.returncode == 0, output(proc)
     assert "|CartPole-v1 |" in proc.stdout
     assert results.with_suffix(".pkl").is_file()
     # plot_from_file needs at least 2 runs per algo/env (the zoo skips single runs, then fails)
     figure = tmp_path / "results_plot"
     proc = run_cli("plot-from-file", "-i", str(results), "-o", str(figure), "--format", "png", "-r", cwd=root)
-    assert proc.returncode == 0, _out(proc)
+    assert proc.returncode == 0, output(proc)
     assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_plot_from_file_help_imports_rliable(tmp_path: Path) -> None:
     proc = run_cli("plot-from-file", "--help", cwd=tmp_path)
-    assert proc.returncode == 0, _out(proc)
+    assert proc.returncode == 0, output(proc)
     assert "--rliable" in proc.stdout
     # plot_from_file silently ignores a failed rliable import: check it imports (arch vs pandas 3)
     import rliable.library  # noqa: F401
 
 
-def test_register_with_zoo() -> None:
-    import rl_zoo3.enjoy
-    import rl_zoo3.exp_manager
-    import rl_zoo3.train
-    from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
-    from rl_zoo3.utils import ALGOS
-    from stable_baselines3 import DQN
-
-    from sb3_course.reinforce import REINFORCE
-    from sb3_course.zoo import OUR_ALGOS, convert_reinforce_params, register_with_zoo, sample_reinforce_params
-
-    register_with_zoo()
-    n_algos, n_samplers = len(ALGOS), len(HYPERPARAMS_SAMPLER)
-    register_with_zoo()
-    assert (len(ALGOS), len(HYPERPARAMS_SAMPLER)) == (n_algos, n_samplers)
-    assert set(OUR_ALGOS) <= set(ALGOS)
-    assert ALGOS["reinforce"] is REINFORCE
-    assert ALGOS["dqn"] is DQN
-    assert rl_zoo3.train.ALGOS is ALGOS
-    assert rl_zoo3.enjoy.ALGOS is ALGOS
-    assert rl_zoo3.exp_manager.HYPERPARAMS_SAMPLER is HYPERPARAMS_SAMPLER
-    assert HYPERPARAMS_SAMPLER["reinforce"] is sample_reinforce_params
-    assert HYPERPARAMS_CONVERTER["reinforce"] is convert_reinforce_params
+# ---- the tabular methods -------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("baseline", ["none", "mean", "value"])
-def test_sampler_kwargs_build_reinforce(baseline: str) -> None:
-    from optuna.trial import FixedTrial
-    from torch import nn
-
-    from sb3_course.reinforce import REINFORCE
-    from sb3_course.zoo import convert_reinforce_params, sample_reinforce_params
-
-    params = {
-        "baseline": baseline,
-        "n_episodes": 4,
-        "one_minus_gamma": 0.01,
-        "learning_rate": 3e-4,
-        "normalize_advantage": True,
-        "ent_coef": 1e-3,
-        "max_grad_norm": 0.5,
-        "net_arch": "small",
-        "activation_fn": "relu",
-        "one_minus_baseline_decay": 0.2,
-        "n_value_epochs": 10,
-    }
-    trial = FixedTrial(params)
-    kwargs = sample_reinforce_params(trial, 0, 1, {})
-    assert kwargs == convert_reinforce_params(trial.params)
-    assert trial.user_attrs["gamma"] == pytest.approx(0.99)
-    model = REINFORCE("MlpPolicy", "CartPole-v1", **kwargs)
-    assert model.baseline == baseline
-    assert model.gamma == pytest.approx(0.99)
-    assert model.n_episodes == 4
-    assert model.normalize_advantage is True
-    assert model.policy_kwargs["activation_fn"] is nn.ReLU
-    assert model.policy_kwargs["net_arch"] == dict(pi=[64, 64], vf=[64, 64])
-    # Conditional parameters are only sampled for the baseline that uses them
-    assert ("baseline_decay" in kwargs) == (baseline == "mean")
-    assert ("n_value_epochs" in kwargs) == (baseline == "value")
-    if baseline == "mean":
-        assert model.baseline_decay == pytest.approx(0.8)
-    if baseline == "value":
-        assert model.n_value_epochs == 10
-
-
-def test_sampler_real_trials_roundtrip() -> None:
-    import optuna
-
-    from sb3_course.reinforce import REINFORCE
-    from sb3_course.zoo import convert_reinforce_params, sample_reinforce_params
-
-    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
-    signature = inspect.signature(REINFORCE.__init__).parameters
-    for _ in range(10):
-        trial = study.ask()
-        kwargs = sample_reinforce_params(trial, 0, 4, {})
-        # What the zoo's --trial-id loading computes from the stored trial
-        assert kwargs == convert_reinforce_params(trial.params)
-        assert set(kwargs) <= set(signature)
-        study.tell(trial, 0.0)
-    assert len(study.trials) == 10
-
-
-def test_default_conf_file() -> None:
-    from sb3_course.reinforce import REINFORCE
-    from sb3_course.zoo import OUR_ALGOS, default_conf_file
-
-    for algo in OUR_ALGOS:
-        assert default_conf_file(algo).is_file()
-    conf = default_conf_file("reinforce")
-    assert conf.samefile(HYPERPARAMS_FILE)
-    assert not default_conf_file("nosuchalgo").exists()
-    entries = yaml.safe_load(conf.read_text())
-    assert {"CartPole-v1", "Acrobot-v1", "LunarLander-v3", "Pendulum-v1", "default"} <= set(entries)
-    signature = set(inspect.signature(REINFORCE.__init__).parameters)
-    for env_id, entry in entries.items():
-        assert entry["policy"] == "MlpPolicy", env_id
-        assert float(entry["n_timesteps"]) > 0, env_id
-        # Every other key must be a REINFORCE argument (catches typos before a long run)
-        assert set(entry) - ZOO_KEYS <= signature, env_id
-        assert entry["baseline"] in ("none", "mean", "value"), env_id
-
-
-def test_with_default_conf() -> None:
-    from sb3_course.cli import _pop_option, _with_default_conf
-    from sb3_course.zoo import default_conf_file
-
-    ours = ["--conf-file", str(default_conf_file("reinforce"))]
-    assert _with_default_conf(["--algo", "reinforce", "-n", "10"]) == [*ours, "--algo", "reinforce", "-n", "10"]
-    assert _with_default_conf(["--algo=reinforce"]) == [*ours, "--algo=reinforce"]
-    for given in (["-conf", "x.yml"], ["--conf-file", "x.yml"], ["--conf-file=x.yml"], ["--conf", "x.yml"]):
-        assert _with_default_conf(["--algo", "reinforce", *given]) == ["--algo", "reinforce", *given]
-    assert _with_default_conf(["--algo", "dqn"]) == ["--algo", "dqn"]
-    assert _with_default_conf(["--algo"]) == ["--algo"]
-    assert _pop_option(["-a", "x", "-o", "f.png", "-w", "5"], ("-o", "--output")) == ("f.png", ["-a", "x", "-w", "5"])
-    assert _pop_option(["--output=f.png"], ("-o", "--output")) == ("f.png", [])
-    assert _pop_option(["-a", "x"], ("-o", "--output")) == (None, ["-a", "x"])
-
-
-def test_off_policy_hook_shrinks_buffer(monkeypatch: pytest.MonkeyPatch) -> None:
-    from rl_zoo3.utils import ALGOS
-    from stable_baselines3 import DQN
-
-    from sb3_course import cli
-
-    calls = []
-
-    class FakeAlgo(DQN):
-        @classmethod
-        def load(cls, *args, **kwargs):  # type: ignore[override]
-            calls.append(kwargs)
-
-    monkeypatch.setitem(ALGOS, "fake_off_policy", FakeAlgo)
-    monkeypatch.setattr(cli, "OFF_POLICY", frozenset({"fake_off_policy"}))
-    with cli._shrink_replay_buffer(["--algo", "fake_off_policy"]):
-        ALGOS["fake_off_policy"].load("model.zip", seed=0)
-    assert ALGOS["fake_off_policy"] is FakeAlgo
-    with cli._shrink_replay_buffer(["--algo", "dqn"]):
-        assert ALGOS["dqn"] is DQN
-    assert calls == [{"seed": 0, "buffer_size": 1}]
-
-
-def test_wheel_contains_hyperparams(tmp_path: Path) -> None:
-    if importlib.util.find_spec("setuptools") is None:
-        pytest.skip("setuptools is not installed: cannot build the wheel without build isolation (offline)")
-    # Build from a copy, so that build/ and *.egg-info do not land in the checkout
-    src = tmp_path / "src"
-    src.mkdir()
-    shutil.copy(REPO_ROOT / "pyproject.toml", src)
-    for name in ("sb3_course", "hyperparams"):
-        shutil.copytree(REPO_ROOT / name, src / name, ignore=shutil.ignore_patterns("__pycache__"))
-    for name in ("README.md", "LICENSE"):
-        if (REPO_ROOT / name).is_file():
-            shutil.copy(REPO_ROOT / name, src)
-    dist = tmp_path / "dist"
-    proc = subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", str(src), "-w", str(dist)],
-        capture_output=True, text=True, timeout=300, check=False, env=_env(),
+@pytest.mark.parametrize(
+    ("algo", "env_id"), [("qlearning", "FrozenLake-v1"), ("sarsa", "GridWorld-v0"), ("expected_sarsa", "Taxi-v4")]
+)
+def test_launcher_train_and_enjoy(tmp_path, algo, env_id):
+    proc = run_module(
+        "train", "--algo", algo, "--env", env_id, "-n", "2000", "--eval-freq", "500", "--eval-episodes", "5",
+        "--seed", "0", "--num-threads", "1", "-f", "logs", cwd=tmp_path,
     )  # fmt: skip
-    assert proc.returncode == 0, _out(proc)
-    (wheel,) = dist.glob("sb3_course-*.whl")
-    with zipfile.ZipFile(wheel) as archive:
-        names = set(archive.namelist())
-        assert "sb3_course/hyperparams/reinforce.yml" in names
-        assert archive.read("sb3_course/hyperparams/reinforce.yml") == HYPERPARAMS_FILE.read_bytes()
-        assert {"sb3_course/cli.py", "sb3_course/zoo.py", "sb3_course/__main__.py"} <= names
-        entry_points = next(name for name in names if name.endswith(".dist-info/entry_points.txt"))
-        assert "sb3-course = sb3_course.cli:main" in archive.read(entry_points).decode()
-        # Unpacked on sys.path, the packaged file is the one found (through importlib.resources)
-        archive.extractall(tmp_path / "site")
-    code = (
-        "import importlib.resources, sb3_course.zoo as z; "
-        "print(z.default_conf_file('reinforce')); print(importlib.resources.files('sb3_course.hyperparams') / 'reinforce.yml')"
+    assert proc.returncode == 0, output(proc, tail=3000)
+    assert f"Loading hyperparameters from: {REPO_ROOT / 'hyperparams' / f'{algo}.yml'}" in proc.stdout
+    run = tmp_path / "logs" / algo / f"{env_id}_1"
+    assert (run / f"{env_id}.zip").is_file() and (run / "evaluations.npz").is_file()
+    loaded = {"qlearning": QLearning, "sarsa": SARSA, "expected_sarsa": ExpectedSARSA}[algo].load(run / f"{env_id}.zip")
+    assert loaded.num_timesteps == 2000
+    proc = run_module("enjoy", "--algo", algo, "--env", env_id, "-f", "logs", "--no-render", "-n", "300", cwd=tmp_path)
+    assert proc.returncode == 0, output(proc, tail=3000)
+    assert "Mean reward:" in proc.stdout
+
+
+# ---- FQI: collect, then train offline; train online, then enjoy with a 1-transition buffer ---------------------------
+
+
+# the shipped file's CartPole-v1 entry with a tiny budget (the run must stay a smoke test)
+TINY_PARAMS = ["train_freq:100", "n_iterations:1", "gradient_steps:20", "batch_size:32", "policy_kwargs:dict(net_arch=[16])"]
+
+
+TINY_CONF = """
+CartPole-v1:
+  n_timesteps: 500
+  policy: 'MlpPolicy'
+  train_freq: 100
+  n_iterations: 1
+  gradient_steps: 20
+  batch_size: 32
+  buffer_size: 100000
+  policy_kwargs: "dict(net_arch=[16])"
+"""
+
+
+# Runs an sb3-course command as `python -m sb3_course` does, recording the size of every replay buffer created
+BUFFER_SPY = """
+import atexit, json, os, runpy, sys
+from stable_baselines3.common import buffers
+sizes = []
+original = buffers.ReplayBuffer.__init__
+def init(self, buffer_size, *args, **kwargs):
+    sizes.append(int(buffer_size))
+    original(self, buffer_size, *args, **kwargs)
+buffers.ReplayBuffer.__init__ = init
+atexit.register(lambda: open(os.environ["BUFFER_SIZES_FILE"], "w").write(json.dumps(sizes)))
+runpy.run_module("sb3_course", run_name="__main__", alter_sys=True)
+"""
+
+
+def conf_args(cwd: Path) -> list[str]:
+    """The shipped hyperparams/fqi.yml (the default) with tiny-budget overrides, or a tiny file while none ships."""
+    if default_conf_file("fqi").is_file():
+        return []
+    (cwd / "fqi_tiny.yml").write_text(TINY_CONF)
+    return ["-conf", str(cwd / "fqi_tiny.yml")]
+
+
+def saved_data(path: Path) -> dict:
+    with zipfile.ZipFile(path) as archive:
+        return json.loads(archive.read("data"))
+
+
+def monitor_episodes(run_folder: Path) -> int:
+    lines = (run_folder / "0.monitor.csv").read_text().splitlines()
+    assert lines[1] == "r,l,t"
+    return len(lines) - 2
+
+
+def test_collect_then_offline_train(tmp_path):
+    proc = run_with_datasets(
+        "collect", "--env", "CartPole-v1", "--random", "--n-steps", "500", "--dataset-id", "test/random-v0", cwd=tmp_path
     )
-    env = {**_env(), "PYTHONPATH": str(tmp_path / "site")}
-    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True, check=False)
-    assert proc.returncode == 0, _out(proc)
-    packaged = tmp_path / "site" / "sb3_course" / "hyperparams" / "reinforce.yml"
-    assert [Path(line) for line in proc.stdout.split()] == [packaged, packaged]
+    assert proc.returncode == 0, output(proc, tail=3000)
+    assert "Recorded 500 steps" in proc.stdout
+    assert (tmp_path / "minari" / "test" / "random-v0").is_dir()
+
+    train = ["train", "--algo", "fqi", "--env", "CartPole-v1", "-n", "300", "-f", "logs", *THREADS]
+    params = ["-params", "dataset:'test/random-v0'", "gradient_steps:50", "batch_size:32"]
+    proc = run_with_datasets(*train, *conf_args(tmp_path), *params, "--eval-freq", "100", "--eval-episodes", "2", cwd=tmp_path)
+    assert proc.returncode == 0, output(proc, tail=3000)
+    run_folder = tmp_path / "logs" / "fqi" / "CartPole-v1_1"
+    model_path = run_folder / "CartPole-v1.zip"
+    assert model_path.is_file(), output(proc, tail=3000)
+    data = saved_data(model_path)
+    assert data["dataset"] == "test/random-v0"
+    assert data["num_timesteps"] == 300 and data["gradient_steps"] == 50
+    assert data["_n_updates"] == 300 and data["_n_iterations"] == 6
+    # offline: the training env was never stepped, the zoo's EvalCallback counted gradient steps
+    assert monitor_episodes(run_folder) == 0
+    evaluations = np.load(run_folder / "evaluations.npz")
+    np.testing.assert_array_equal(evaluations["timesteps"], [100, 200, 300])
 
 
-def test_shipped_conf_file_is_ours_or_the_zoos():
-    import rl_zoo3
+def test_online_train_then_enjoy(tmp_path):
+    overrides = ["-params", *TINY_PARAMS] if default_conf_file("fqi").is_file() else []
+    train = ["train", "--algo", "fqi", "--env", "CartPole-v1", "-n", "500", "-f", "logs", *THREADS, *conf_args(tmp_path)]
+    proc = run_with_datasets(*train, *overrides, cwd=tmp_path)
+    assert proc.returncode == 0, output(proc, tail=3000)
+    if default_conf_file("fqi").is_file():
+        assert f"Loading hyperparameters from: {default_conf_file('fqi')}" in proc.stdout
+    run_folder = tmp_path / "logs" / "fqi" / "CartPole-v1_1"
+    data = saved_data(run_folder / "CartPole-v1.zip")
+    assert data["num_timesteps"] == 500 and data["_n_iterations"] == 5
+    assert data["buffer_size"] >= 100_000
+    assert monitor_episodes(run_folder) > 0
 
-    from sb3_course.zoo import default_conf_file, shipped_conf_file
+    (tmp_path / "spy.py").write_text(textwrap.dedent(BUFFER_SPY))
+    enjoy = ["enjoy", "--algo", "fqi", "--env", "CartPole-v1", "-f", "logs", "--exp-id", "1", "-n", "60", "--no-render"]
+    env = {**minari_env(tmp_path), "BUFFER_SIZES_FILE": str(tmp_path / "sizes.json")}
+    proc = subprocess.run(
+        [sys.executable, str(tmp_path / "spy.py"), *enjoy, *THREADS],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120, check=False,
+    )  # fmt: skip
+    assert proc.returncode == 0, output(proc, tail=3000)
+    assert "Mean reward" in proc.stdout or "Episode Reward" in proc.stdout, output(proc, tail=3000)
+    # the saved buffer_size was 100k+: enjoy loaded the model with a 1-transition buffer, and built no other
+    assert json.loads((tmp_path / "sizes.json").read_text()) == [1]
 
-    assert shipped_conf_file("reinforce") == default_conf_file("reinforce")
-    zoo_dqn = shipped_conf_file("dqn")
-    assert zoo_dqn.is_file() and zoo_dqn.parent == Path(rl_zoo3.__file__).parent / "hyperparams"
-    assert "CartPole-v1" in yaml.safe_load(zoo_dqn.read_text())
+
+def test_collect_with_a_trained_dqn(tmp_path, monkeypatch):
+    proc = run_with_datasets(
+        "train", "--algo", "dqn", "--env", "CartPole-v1", "-n", "300", "-f", "logs", *THREADS, cwd=tmp_path
+    )
+    assert proc.returncode == 0, output(proc, tail=3000)
+    model_path = tmp_path / "logs" / "dqn" / "CartPole-v1_1" / "CartPole-v1.zip"
+    assert model_path.is_file()
+    collect = ["collect", "--env", "CartPole-v1", "--model", str(model_path), "--algo", "dqn", "--n-steps", "200"]
+    proc = run_with_datasets(*collect, "--dataset-id", "test/dqn-v0", "--device", "cpu", cwd=tmp_path)
+    assert proc.returncode == 0, output(proc, tail=3000)
+    assert "Recorded 200 steps" in proc.stdout
+
+    # the recorded actions are the DQN's greedy ones (epsilon 0)
+    import minari
+    from stable_baselines3 import DQN
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    dataset = minari.load_dataset("test/dqn-v0")
+    assert dataset.total_steps == 200
+    assert dataset.storage.metadata["algorithm_name"] == "DQN"
+    dqn = DQN.load(model_path, device="cpu", buffer_size=1)
+    for episode in dataset.iterate_episodes():
+        np.testing.assert_array_equal(episode.actions, dqn.predict(episode.observations[:-1], deterministic=True)[0])
+
+
+def test_collect_argument_errors(tmp_path, monkeypatch, capsys):
+    from sb3_course.cli import main
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    for argv, message in [
+        (["--env", "CartPole-v1", "--model", "m.zip", "--n-steps", "5", "--dataset-id", "t/x-v0"], "--model needs --algo"),
+        (["--env", "CartPole-v1", "--random", "--model", "m.zip", "--n-steps", "5", "--dataset-id", "t/x-v0"], "not allowed"),
+        (["--env", "CartPole-v1", "--n-steps", "5", "--dataset-id", "t/x-v0"], "--random --model"),
+    ]:
+        with pytest.raises(SystemExit) as excinfo:
+            main(["collect", *argv])
+        assert excinfo.value.code == 2
+        error = capsys.readouterr().err
+        assert message in error, error
+    with pytest.raises(SystemExit):
+        main(
+            [
+                "collect",
+                "--env",
+                "CartPole-v1",
+                "--model",
+                "m.zip",
+                "--algo",
+                "nosuch",
+                "--n-steps",
+                "5",
+                "--dataset-id",
+                "t/x-v0",
+            ]
+        )
+    error = capsys.readouterr().err
+    assert "fqi" in error and "dqn" in error and "'nosuch'" in error
+
+
+# ---- the course's callbacks from a yml `callback:` entry, with stock DQN, A2C and PPO -------------------------------
+
+
+ZOO_ALGOS: dict[str, dict[str, Any]] = {
+    # n_timesteps is a whole number of rollouts; the evaluations run at 500 and 1000 timesteps
+    "dqn": dict(n_envs=1, n_timesteps=1000, learning_starts=100, buffer_size=1000, batch_size=32, train_freq=4),
+    "a2c": dict(n_envs=2, n_timesteps=1000, n_steps=5),
+    "ppo": dict(n_envs=2, n_timesteps=1024, n_steps=128, batch_size=64, n_epochs=2),
+}
+
+
+def _zoo_entry(algo: str) -> dict[str, Any]:
+    entry = dict(ZOO_ALGOS[algo], policy="MlpPolicy", policy_kwargs="dict(net_arch=[16])")
+    eval_freq = 500 // entry["n_envs"]
+    entry["callback"] = [
+        # first: the zoo calls callbacks[0].on_training_end() once more after learn()
+        {"sb3_course.callbacks.DatasetRecorderCallback": {"dataset_id": f"cartpole/{algo}-v0", "flush_every": 200}},
+        {"sb3_course.callbacks.QValueBiasCallback": {"eval_freq": eval_freq, "n_eval_episodes": 2}},
+        {"sb3_course.callbacks.SolvedCallback": {"threshold": 5, "eval_freq": eval_freq, "n_eval_episodes": 2, "verbose": 1}},
+    ]
+    return entry
+
+
+def _run_zoo(root: Path) -> dict[str, subprocess.CompletedProcess]:
+    """One tiny ``sb3-course train`` run per algorithm, in parallel, with the three callbacks in its yml."""
+    env = minari_env(root)
+    procs = {}
+    for algo in ZOO_ALGOS:
+        conf = root / f"{algo}.yml"
+        conf.write_text(yaml.safe_dump({"CartPole-v1": _zoo_entry(algo)}))
+        command = [sys.executable, "-m", "sb3_course", "train", "--algo", algo, "--env", "CartPole-v1", "--conf-file",
+                   str(conf), "-f", str(root / "logs"), "--seed", "0", "--num-threads", "1", "--eval-freq", "-1"]  # fmt: skip
+        procs[algo] = subprocess.Popen(command, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    runs = {}
+    for algo, proc in procs.items():
+        stdout, stderr = proc.communicate(timeout=600)
+        runs[algo] = subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
+    return runs
+
+
+def _table_values(stdout: str, key: str) -> list[float]:
+    """The values of ``key`` in the logger's stdout tables (``|    key    | value |``)."""
+    values = []
+    for line in stdout.splitlines():
+        cells = [cell.strip() for cell in line.strip().strip("|").split("|")]
+        if len(cells) == 2 and cells[0] == key:
+            values.append(float(cells[1]))
+    return values
+
+
+def _monitor_lengths(run: Path) -> list[int]:
+    lengths = []
+    for path in sorted(run.glob("*.monitor.csv")):
+        with open(path) as f:
+            next(f)  # the json header
+            lengths += [int(row["l"]) for row in csv.DictReader(f)]
+    return lengths
+
+
+def _check_zoo_run(algo: str, proc: subprocess.CompletedProcess, root: Path) -> None:
+    assert proc.returncode == 0, f"--- {algo} stdout\n{proc.stdout}\n--- stderr\n{proc.stderr}"
+    n_timesteps, n_envs = ZOO_ALGOS[algo]["n_timesteps"], ZOO_ALGOS[algo]["n_envs"]
+    # QValueBiasCallback: two evaluations, logged with their timestep
+    assert len(_table_values(proc.stdout, "q_bias_mean")) == 2, algo
+    assert all(np.isfinite(_table_values(proc.stdout, "q_mean"))), algo
+    # SolvedCallback: solved at the first evaluation (any CartPole episode lasts more than 5 steps)
+    assert "Solved at num_timesteps=500: mean reward" in proc.stdout, algo
+    assert _table_values(proc.stdout, "solved_at") == [500.0, 500.0], algo
+    # DatasetRecorderCallback: every transition of every env, the completed episodes as the Monitor files saw them
+    recorded = dataset_episodes(f"cartpole/{algo}-v0")
+    assert sum(len(episode) for episode in recorded) == n_timesteps, algo
+    completed = [len(episode) for episode in recorded if episode.terminations[-1]]
+    assert all(len(episode) < 500 for episode in recorded)  # no time-limit truncation: the rest was cut by the end
+    assert sorted(completed) == sorted(_monitor_lengths(root / "logs" / algo / "CartPole-v1_1")), algo
+    assert len(completed) > 10 and 1 <= len(recorded) - len(completed) <= n_envs, algo
+    import minari
+
+    assert minari.load_dataset(f"cartpole/{algo}-v0").storage.metadata["algorithm_name"] == algo.upper()
+    cartpole = gym.make("CartPole-v1")
+    assert load_dataset(f"cartpole/{algo}-v0", cartpole.observation_space, cartpole.action_space).size() == n_timesteps
+
+
+def test_launcher_runs_the_callbacks_from_a_yml_entry(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # one test for the three runs: under xdist they run once, in parallel
+    runs = _run_zoo(tmp_path)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    for algo, proc in runs.items():
+        _check_zoo_run(algo, proc, tmp_path)

@@ -1,11 +1,14 @@
 """
 FQI fully offline: ``dataset=`` a ReplayBuffer, a saved ``.pkl`` buffer or a local Minari dataset recorded by
-``sb3_course.offline.collect.collect_dataset``. The training env is never stepped; one timestep is one gradient step.
-Minari datasets live in a temporary ``MINARI_DATASETS_PATH``.
+``sb3_course.offline.collect.collect_dataset``. The training env is never stepped; one timestep is one gradient step
+(for the callbacks too). The dataset of a saved model comes back with it. Minari datasets live in a temporary
+``MINARI_DATASETS_PATH``.
 """
 
 import itertools
+import json
 import pickle
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -13,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
-from helpers import StopAfter
+from helpers import CountSteps, StopAfter, identity_env, identity_fqi
 from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
@@ -26,23 +29,6 @@ from sb3_course.offline.datasets import load_dataset, minari_to_replay_buffer
 
 N_CARTPOLE = 300
 N_PENDULUM = 250
-
-
-class CountSteps(gym.Wrapper):
-    """Counts the calls of ``step`` (and ``reset``) of the wrapped env."""
-
-    def __init__(self, env: gym.Env):
-        super().__init__(env)
-        self.n_steps = 0
-        self.n_resets = 0
-
-    def step(self, action):
-        self.n_steps += 1
-        return super().step(action)
-
-    def reset(self, **kwargs):
-        self.n_resets += 1
-        return super().reset(**kwargs)
 
 
 @pytest.fixture(scope="module")
@@ -91,7 +77,7 @@ def random_buffer(env_fn, n: int, n_envs: int = 1, **kwargs: Any) -> ReplayBuffe
 
 
 @pytest.mark.parametrize("source", ["minari", "pkl", "buffer"])
-def test_offline_never_steps_the_env(minari_env, tmp_path, source):
+def test_offline_never_steps_the_env(minari_env: Path, tmp_path: Path, source: str) -> None:
     if source == "minari":
         dataset: Any = "test/cartpole-random-v0"
     else:
@@ -169,7 +155,7 @@ def test_callback_stops_offline_training_at_once(stop_at):
     assert model.num_timesteps == model._n_updates == stop_at
 
 
-def test_hooks_offline():
+def test_hooks_offline() -> None:
     events: list[str] = []
 
     class Hooks(BaseCallback):
@@ -348,3 +334,102 @@ def test_learning_rate_schedule_offline():
     model.learn(100)
     assert model.policy.optimizer.param_groups[0]["lr"] == pytest.approx(1e-2 * (1 - 80 / 100))
     assert model.logger.name_to_value["train/learning_rate"] == pytest.approx(2e-3)
+
+
+# ---- saving and loading a model trained offline --------------------------------------------------------------------
+
+
+def collected_buffer(kind: str, n: int = 200) -> ReplayBuffer:
+    model = identity_fqi(kind, buffer_size=n, collection_policy="random", seed=5)
+    model.learn(n)
+    assert model.replay_buffer.full
+    return model.replay_buffer
+
+
+def test_offline_pkl_dataset_survives(tmp_path):
+    """A .pkl dataset path is saved with the model; the loaded model gets its dataset back at the next learn()."""
+    online = identity_fqi("discrete", buffer_size=200, collection_policy="random")
+    online.learn(200)
+    online.save_replay_buffer(tmp_path / "dataset.pkl")
+    dataset = str(tmp_path / "dataset.pkl")
+    model = identity_fqi("discrete", env=CountSteps(identity_env("discrete", 20)), dataset=dataset)
+    assert model.replay_buffer.size() == 200
+    model.learn(14)
+    model.save(tmp_path / "offline.zip")
+    with zipfile.ZipFile(tmp_path / "offline.zip") as archive:
+        assert json.loads(archive.read("data"))["dataset"] == dataset
+
+    env = CountSteps(identity_env("discrete", 20))
+    loaded = FQI.load(tmp_path / "offline.zip", env=env, device="cpu")
+    assert loaded.dataset == dataset
+    assert loaded.replay_buffer.buffer_size == 1  # not loaded until it trains
+    loaded.learn(14, reset_num_timesteps=False)
+    assert env.n_steps == 0
+    assert loaded.replay_buffer.size() == 200
+    np.testing.assert_array_equal(loaded.replay_buffer.observations, online.replay_buffer.observations)
+    assert loaded.num_timesteps == 28
+    assert loaded._n_iterations == 4
+
+
+def test_offline_minari_dataset_survives(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    from sb3_course.offline.collect import collect_dataset
+
+    collect_dataset("CartPole-v1", "test/saveload-v0", 150, seed=0)
+    kwargs: dict[str, Any] = dict(dataset="test/saveload-v0", n_iterations=1, gradient_steps=10, batch_size=16)
+    model = FQI("MlpPolicy", gym.make("CartPole-v1"), policy_kwargs=dict(net_arch=[16]), device="cpu", seed=0, **kwargs)
+    assert model.replay_buffer.size() == 150
+    model.learn(20)
+    model.save(tmp_path / "offline.zip")
+    env = CountSteps(gym.make("CartPole-v1"))
+    loaded = FQI.load(tmp_path / "offline.zip", env=env, device="cpu")
+    assert loaded.dataset == "test/saveload-v0"
+    assert (loaded.n_iterations, loaded.gradient_steps, loaded.batch_size) == (1, 10, 16)
+    loaded.learn(20, reset_num_timesteps=False)
+    assert env.n_steps == 0
+    assert loaded.replay_buffer.size() == 150
+    assert loaded.num_timesteps == 40
+
+
+def test_offline_buffer_object_given_again_at_load(tmp_path):
+    """A ReplayBuffer object is not saved with the model; FQI.load(..., dataset=buffer) gives it back."""
+    dataset = collected_buffer("discrete")
+    model = identity_fqi("discrete", dataset=dataset)
+    model.learn(14)
+    model.save(tmp_path / "offline.zip")
+    with zipfile.ZipFile(tmp_path / "offline.zip") as archive:
+        assert "dataset" not in json.loads(archive.read("data"))
+    env = CountSteps(identity_env("discrete", 20))
+    loaded = FQI.load(tmp_path / "offline.zip", env=env, device="cpu", dataset=dataset)
+    loaded.learn(14, reset_num_timesteps=False)
+    assert env.n_steps == 0
+    assert loaded.replay_buffer is dataset
+
+
+def test_offline_buffer_object_not_given_back(tmp_path):
+    """
+    A model trained offline on a ReplayBuffer object, saved, loaded without it: learn() must not silently switch to
+    online training on a 1-transition buffer (the offline constructor saved buffer_size=1) and step the env;
+    it should raise a ValueError that says to pass the dataset again.
+    """
+    model = identity_fqi("discrete", dataset=collected_buffer("discrete"))
+    model.learn(14)
+    model.save(tmp_path / "offline.zip")
+    env = CountSteps(identity_env("discrete", 20))
+    loaded = FQI.load(tmp_path / "offline.zip", env=env, device="cpu")
+    try:
+        loaded.learn(14, reset_num_timesteps=False)
+    except ValueError as error:
+        assert "dataset" in str(error)
+    assert env.n_steps == 0, f"the offline model stepped the env {env.n_steps} times, with a buffer of 1 transition"
+
+
+def test_offline_observation_space_change_refused(tmp_path):
+    """A saved model's dataset still has to match the env it is loaded with."""
+    dataset = collected_buffer("discrete")
+    model = identity_fqi("discrete", dataset=dataset)
+    model.save(tmp_path / "offline.zip")
+    env = gym.make("CartPole-v1")
+    assert env.observation_space != spaces.Discrete(4)
+    with pytest.raises(ValueError, match="Observation spaces do not match"):
+        FQI.load(tmp_path / "offline.zip", env=env, device="cpu")

@@ -1,7 +1,8 @@
 """
 FQI's frozen targets against values worked out by hand: a hand-made dataset (terminal and truncated transitions),
 linear Q-functions with known weights, double Q-learning on and off, frozen targets within an iteration, the previous
-iterate kept as ``q_net_target``, re-initialisation, and the train / eval mode of each pass.
+iterate kept as ``q_net_target``, re-initialisation, and the minibatch sampler. (The train / eval mode of each pass:
+test_train_eval_mode.py.)
 """
 
 from typing import Any
@@ -11,8 +12,10 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
-from helpers import FlattenBatchNormDropoutExtractor, NeverEndingEnv
-from stable_baselines3.common.buffers import ReplayBuffer
+from helpers import BOX_2D as BOX
+from helpers import BOX_ACTIONS, ROWS, NeverEndingEnv, hand_made_fqi
+from helpers import DISCRETE_3 as DISCRETE
+from helpers import set_linear as set_layer
 from torch import nn
 
 import sb3_course.fqi.fqi as fqi_module
@@ -20,102 +23,40 @@ from sb3_course import FQI
 from sb3_course.fqi.dataset import sample_minibatches
 
 GAMMA = 0.9
-OBS_SPACE = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
-DISCRETE = spaces.Discrete(3)
-# asymmetric bounds: the buffer holds actions scaled to [-1, 1]
-BOX = spaces.Box(low=np.array([0.0, -2.0], dtype=np.float32), high=np.array([4.0, 2.0], dtype=np.float32))
 
-# (s, a, r, s', done, timeout): a transition inside an episode, a termination, truncations (which bootstrap),
-# and done with timeout=False although the episode also hit its limit (terminated and truncated: terminal)
-ROWS = [
-    ((0.1, 0.2), 0, 1.0, (0.3, -0.4), False, False),
-    ((0.3, -0.4), 2, 0.5, (-0.5, 0.6), True, False),
-    ((0.7, 0.1), 1, -1.0, (0.2, 0.9), True, True),
-    ((-0.2, -0.8), 0, 2.0, (0.9, -0.9), False, False),
-    ((0.4, 0.4), 1, 0.0, (-0.6, -0.1), True, True),
-    ((-0.9, 0.5), 2, 0.25, (0.5, 0.5), True, False),
-]
 TERMINATED = np.array([0, 1, 0, 0, 0, 1], dtype=np.float32)
-# the scaled Box action stored for each row (in [-1, 1]^2)
-BOX_ACTIONS = [(-1.0, 0.5), (0.2, -0.3), (1.0, 1.0), (-0.5, 0.0), (0.0, -1.0), (0.7, 0.9)]
 
 W = np.array([[1.0, -2.0], [0.5, 3.0], [-1.5, 0.25]], dtype=np.float32)
+
 B = np.array([0.1, -0.2, 0.3], dtype=np.float32)
+
 W_TARGET = np.array([[-2.0, 1.0], [0.0, -1.0], [4.0, 2.0]], dtype=np.float32)
+
 B_TARGET = np.array([1.0, 0.0, -1.0], dtype=np.float32)
+
 # continuous critic Q(s, a) = w_s . s + w_a . a + b on scaled actions
 WC = np.array([0.5, -1.0, 2.0, -3.0], dtype=np.float32)
+
 BC = np.float32(0.4)
+
 WC_TARGET = np.array([1.0, 1.0, -1.0, 0.5], dtype=np.float32)
+
 BC_TARGET = np.float32(-0.3)
 
 
-class NeverStepped(gym.Env):
-    """Holds the spaces of a dataset; an offline algorithm may reset it but never step it."""
-
-    def __init__(self, observation_space: spaces.Space, action_space: spaces.Space):
-        self.observation_space = observation_space
-        self.action_space = action_space
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        return np.zeros(self.observation_space.shape, dtype=self.observation_space.dtype), {}
-
-    def step(self, action):
-        raise AssertionError("offline FQI stepped the env")
+def make_model(action_space: spaces.Space, n_envs: int = 1, **kwargs: Any) -> FQI:
+    """Offline FQI on the hand-made dataset; linear Q-functions (no hidden layer), whose weights are set by hand."""
+    return hand_made_fqi(action_space, n_envs, gamma=GAMMA, **kwargs)
 
 
-def hand_made_buffer(action_space: spaces.Space, n_envs: int = 1) -> ReplayBuffer:
-    """The ROWS, added as SB3's off-policy algorithms add them (Box actions already scaled)."""
-    # (buffer_size counts transitions over all envs)
-    buffer = ReplayBuffer(len(ROWS), OBS_SPACE, action_space, device="cpu", n_envs=n_envs)
-    for start in range(0, len(ROWS), n_envs):
-        rows = list(range(start, start + n_envs))
-        obs = np.array([ROWS[i][0] for i in rows], dtype=np.float32)
-        next_obs = np.array([ROWS[i][3] for i in rows], dtype=np.float32)
-        if isinstance(action_space, spaces.Discrete):
-            actions = np.array([[ROWS[i][1]] for i in rows])
-        else:
-            actions = np.array([BOX_ACTIONS[i] for i in rows], dtype=np.float32)
-        rewards = np.array([ROWS[i][2] for i in rows], dtype=np.float32)
-        dones = np.array([ROWS[i][4] for i in rows])
-        infos = [{"TimeLimit.truncated": ROWS[i][5]} for i in rows]
-        buffer.add(obs, next_obs, actions, rewards, dones, infos)
-    assert buffer.full
-    return buffer
-
-
-def make_model(action_space: spaces.Space, n_envs: int = 1, **kwargs) -> FQI:
-    params = dict(
-        dataset=hand_made_buffer(action_space, n_envs),
-        gamma=GAMMA,
-        n_iterations=1,
-        gradient_steps=3,
-        batch_size=4,
-        learning_rate=1e-2,
-        # linear Q-functions (no hidden layer), whose weights are set by hand
-        policy_kwargs=dict(net_arch=[]),
-        device="cpu",
-        seed=0,
-    )
-    if isinstance(action_space, spaces.Box):
-        # wide first CEM distribution: the corners, where a linear Q is maximal, are sampled (clipped) every time
-        params["policy_kwargs"] = dict(net_arch=[], cem_initial_std=3.0, cem_population=64)
-    params.update(kwargs)
-    return FQI("MlpPolicy", NeverStepped(OBS_SPACE, action_space), **params)
-
-
-def linear_layer(q_net: nn.Module) -> nn.Linear:
+def linear_layer(q_net: Any) -> nn.Linear:
     layer = q_net.q_networks[0][0] if hasattr(q_net, "q_networks") else q_net.q_net[0]
     assert isinstance(layer, nn.Linear)
     return layer
 
 
 def set_linear(q_net: nn.Module, weight: np.ndarray, bias: np.ndarray) -> None:
-    layer = linear_layer(q_net)
-    with th.no_grad():
-        layer.weight.copy_(th.as_tensor(weight).reshape(layer.weight.shape))
-        layer.bias.copy_(th.as_tensor(bias).reshape(layer.bias.shape))
+    set_layer(linear_layer(q_net), weight, bias)
 
 
 def next_obs() -> np.ndarray:
@@ -363,76 +304,6 @@ def test_truncation_bootstraps_infinite_horizon(double_q):
     assert buffer.timeouts[: buffer.size()].sum() == 20 and buffer.dones[: buffer.size()].sum() == 20
     np.testing.assert_allclose(model.q_values(np.zeros((1, 1), dtype=np.float32)), [[2.0, 2.0]], atol=0.01)
     assert model.logger.name_to_value["train/target_mean"] == pytest.approx(2.0, abs=0.01)
-
-
-def batch_norm_model(kind: str, **kwargs) -> FQI:
-    action_space = DISCRETE if kind == "discrete" else BOX
-    policy_kwargs: dict = dict(net_arch=[8], features_extractor_class=FlattenBatchNormDropoutExtractor)
-    if kind == "box":
-        policy_kwargs.update(cem_population=8, cem_iterations=2)
-    return make_model(action_space, policy_kwargs=policy_kwargs, **kwargs)
-
-
-@pytest.mark.parametrize("kind", ["discrete", "box"])
-@pytest.mark.parametrize("double_q", [False, True])
-def test_train_eval_modes(kind, double_q):
-    """Targets (and predict) in eval mode without gradients; the regression in train mode with gradients."""
-    model = batch_norm_model(kind, gradient_steps=3, double_q=double_q, target_batch_size=64 * 3)
-    extractor = model.policy.q_net.features_extractor
-    target_extractor = model.policy.q_net_target.features_extractor
-    assert extractor is not target_extractor
-    model.learn(6)
-    # minibatches of batch_size=4 for the regression, the 6 next observations at once for the targets
-    regression = [call for call in extractor.calls if call[2] == 4]
-    evaluation = [call for call in extractor.calls if call[2] == len(ROWS)]
-    assert len(regression) + len(evaluation) == len(extractor.calls)
-    assert len(regression) == 6 and all(training for training, _, _ in regression)
-    assert len(evaluation) == 2 and not any(training or grad for training, grad, _ in evaluation)
-    target_calls = target_extractor.calls
-    assert bool(target_calls) == double_q
-    assert not any(training or grad for training, grad, _ in target_calls)
-    # predict: eval mode, identical outputs for identical inputs (no dropout), batch norm statistics kept
-    extractor.calls.clear()
-    running_mean = extractor.batch_norm.running_mean.clone()
-    model.policy.set_training_mode(True)
-    obs = np.repeat(np.array([[0.3, -0.2]], dtype=np.float32), 8, axis=0)
-    if kind == "discrete":
-        actions, _ = model.predict(obs, deterministic=True)
-        assert (actions == actions[0]).all()
-        q_values = model.q_values(obs)
-        np.testing.assert_allclose(q_values, np.repeat(q_values[:1], 8, axis=0), rtol=1e-6)
-    else:
-        model.predict(obs, deterministic=True)
-    assert extractor.calls and not any(training or grad for training, grad, _ in extractor.calls)
-    assert th.equal(running_mean, extractor.batch_norm.running_mean)
-
-
-@pytest.mark.parametrize("kind", ["discrete", "box"])
-def test_regression_trains_the_features_extractor(kind):
-    """
-    The regression's loss reaches the features extractor (with gradients) and trains it, for Box actions too:
-    CEMQPolicy builds its critic with share_features_extractor=False so that "the critic's loss trains its features
-    extractor" (the CnnPolicy's DQN2013CNN for image observations).
-    """
-    model = batch_norm_model(kind, gradient_steps=3, learning_rate=0.1)
-    extractor = model.policy.q_net.features_extractor
-    weight = extractor.batch_norm.weight.detach().clone()
-    model.learn(3)
-    regression = [call for call in extractor.calls if call[0]]
-    assert len(regression) == 3
-    assert all(grad for _, grad, _ in regression), "the regression ran the features extractor without gradients"
-    assert not th.equal(weight, extractor.batch_norm.weight), "the features extractor was not trained"
-
-
-@pytest.mark.parametrize("kind", ["discrete", "box"])
-def test_batch_norm_statistics_move_in_regression_only(kind):
-    model = batch_norm_model(kind, gradient_steps=3)
-    extractor = model.policy.q_net.features_extractor
-    before = extractor.batch_norm.running_mean.clone()
-    model.compute_targets(model.transitions())
-    assert th.equal(before, extractor.batch_norm.running_mean)
-    model.learn(3)
-    assert not th.allclose(before, extractor.batch_norm.running_mean)
 
 
 def test_minibatches_gathered_in_blocks_are_the_per_step_draws(monkeypatch):

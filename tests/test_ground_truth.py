@@ -178,7 +178,7 @@ class ContextChainEnv(gym.Env):
       reward ``offset + 0.5``
     """
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.observation_space = spaces.Discrete(5)
         self.action_space = spaces.Discrete(2)
         end = 4
@@ -244,10 +244,11 @@ def sampled_gradients(baseline: str, reward_to_go: bool, total_timesteps: int) -
         seed=0,
         device="cpu",
     )
+    action_net = model.policy.action_net
+    assert isinstance(action_net, th.nn.Linear)
     with th.no_grad():
-        weight = model.policy.action_net.weight
-        weight.copy_(0.5 * th.randn(weight.shape, generator=th.Generator().manual_seed(123)))
-        model.policy.action_net.bias.zero_()
+        action_net.weight.copy_(0.5 * th.randn(action_net.weight.shape, generator=th.Generator().manual_seed(123)))
+        action_net.bias.zero_()
     per_episode: list[th.Tensor] = []
     logged_variances: list[float] = []
     wrong: list[th.Tensor] = []
@@ -280,7 +281,7 @@ def angle(u: th.Tensor, v: th.Tensor) -> float:
     return float(np.degrees(np.arccos(np.clip((u @ v / (u.norm() * v.norm())).item(), -1.0, 1.0))))
 
 
-def test_reinforce_estimates_the_exact_policy_gradient():
+def test_reinforce_estimates_the_exact_policy_gradient() -> None:
     """
     For every ``baseline`` x ``reward_to_go``: the average of the sampled gradients is within 5 degrees of the exact
     one, and the variance of the estimator is ordered none > mean > value.

@@ -3,15 +3,13 @@
 and as the default of our CnnPolicy (FQI, REINFORCE), and the zoo's Atari pipeline on Pong through the launcher.
 """
 
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
+from helpers import output, run_module
 from stable_baselines3 import DQN
 from stable_baselines3.common.envs import FakeImageEnv
 from stable_baselines3.common.torch_layers import NatureCNN
@@ -181,12 +179,10 @@ PONG_PARAMS = {
 def test_pong(tmp_path: Path, algo: str):
     pytest.importorskip("ale_py")
     pytest.importorskip("cv2")
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "MPLBACKEND")}
-    env.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    command = [sys.executable, "-m", "sb3_course", "train", "--algo", algo, *PONG, "-f", str(tmp_path)]
-    command += ["-params", *PONG_PARAMS[algo]]
-    proc = subprocess.run(command, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=180, check=False)
-    assert proc.returncode == 0, f"--- stdout\n{proc.stdout}\n--- stderr\n{proc.stderr}"
+    proc = run_module(
+        "train", "--algo", algo, *PONG, "-f", str(tmp_path), "-params", *PONG_PARAMS[algo], cwd=tmp_path, timeout=180
+    )
+    assert proc.returncode == 0, output(proc)
     assert "Stacking 4 frames" in proc.stdout and "VecTransposeImage" in proc.stdout
 
     algo_class = DQN if algo == "dqn" else FQI

@@ -1,21 +1,15 @@
 """
-Exact planning (sb3_course.planning), the lecture's grid world (GridWorld-v0) and the OneHotObservation wrapper.
-The dynamic-programming solutions are the oracle of test_ground_truth.py: here they are checked against each other
-and against Sutton & Barto's worked example.
+Exact planning (sb3_course.planning): value and policy iteration against each other, against the lecture's grid world
+and against Sutton & Barto's worked example. The dynamic-programming solutions are the oracle of test_ground_truth.py.
 """
 
 import gymnasium as gym
 import numpy as np
 import pytest
-from gymnasium import spaces
-from gymnasium.utils.env_checker import check_env as gym_check_env
-from stable_baselines3.common.env_checker import check_env
-from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_course  # noqa: F401  (registers GridWorld-v0)
 from sb3_course.envs import GridWorldEnv
 from sb3_course.planning import TabularMDP, policy_evaluation, policy_iteration, value_iteration
-from sb3_course.wrappers import OneHotObservation
 
 # (env id, kwargs, gamma): PI with gamma=1 needs every policy it meets to end the episode (not true on FrozenLake)
 PLANNING_CASES = [
@@ -131,87 +125,3 @@ def test_policy_evaluation_of_a_policy_that_never_ends():
 def test_value_iteration_gives_up():
     with pytest.raises(RuntimeError, match="did not converge in 3 sweeps"):
         value_iteration("FrozenLake-v1", gamma=0.99, max_iterations=3)
-
-
-# ---------------------------------------------------------------------------------------------- GridWorld-v0
-
-
-def test_grid_world_registered_and_checked():
-    env = gym.make("GridWorld-v0")
-    assert env.spec is not None and env.spec.max_episode_steps == 100
-    assert isinstance(env.unwrapped, GridWorldEnv)
-    check_env(env.unwrapped)
-    gym_check_env(GridWorldEnv(render_mode="ansi"))
-    assert env.observation_space == spaces.Discrete(16) and env.action_space == spaces.Discrete(4)
-    # the "module:EnvId" form, for processes that did not import sb3_course
-    assert isinstance(gym.make("sb3_course:GridWorld-v0").unwrapped, GridWorldEnv)
-
-
-def test_grid_world_dynamics_follow_p():
-    env = GridWorldEnv()
-    starts = set()
-    for seed in range(200):
-        state, _ = env.reset(seed=seed)
-        starts.add(state)
-        action = seed % 4
-        ((_, next_state, reward, terminated),) = env.P[state][action]
-        assert env.step(action)[:3] == (next_state, reward, terminated)
-    # every non-terminal cell starts, never a terminal one
-    assert starts == set(range(1, 15))
-    # right / left / up / down from cell 5 (row 1, column 1); off-grid moves stay
-    assert [env.P[5][a][0][1] for a in range(4)] == [6, 4, 1, 9]
-    assert [env.P[3][a][0][1] for a in range(4)] == [3, 2, 3, 7]
-    # entering a terminal corner costs -1 and terminates; the corner itself is absorbing with reward 0
-    assert env.P[1][1] == [(1.0, 0, -1.0, True)]
-    assert env.P[15][0] == [(1.0, 15, 0.0, True)]
-
-
-def test_grid_world_renders():
-    env = GridWorldEnv(render_mode="ansi")
-    env.reset(seed=0)
-    env.s = 6
-    assert env.render() == "T . . .\n. . x .\n. . . .\n. . . T\n"
-    env.step(0)
-    assert env.render() == "  (Right)\nT . . .\n. . . x\n. . . .\n. . . T\n"
-    image = GridWorldEnv(render_mode="rgb_array")
-    image.reset(seed=0)
-    frame = image.render()
-    assert isinstance(frame, np.ndarray) and frame.shape == (128, 128, 3) and frame.dtype == np.uint8
-    with pytest.raises(ValueError, match="Invalid render_mode='human'"):
-        GridWorldEnv(render_mode="human")
-    with pytest.raises(ValueError, match="Invalid size=1"):
-        GridWorldEnv(size=1)
-
-
-# ----------------------------------------------------------------------------------------- OneHotObservation
-
-
-def test_one_hot_observation():
-    env = OneHotObservation(gym.make("FrozenLake-v1"))
-    check_env(env)
-    assert env.observation_space == spaces.Box(0.0, 1.0, (16,), np.float32)
-    obs, _ = env.reset(seed=0)
-    assert obs.dtype == np.float32 and obs.tolist() == [1.0] + [0.0] * 15
-    obs, *_ = env.step(2)  # right (slippery: 0, 1 or 4)
-    assert obs.sum() == 1.0 and np.argmax(obs) == env.unwrapped.s
-    # a Discrete space with start != 0: index s - start
-    space_env = gym.make("FrozenLake-v1")
-    space_env.observation_space = spaces.Discrete(16, start=5)
-    shifted = OneHotObservation(space_env)
-    assert shifted.observation(7).tolist() == np.eye(16, dtype=np.float32)[2].tolist()
-
-
-def test_one_hot_observation_from_the_zoo_and_vec_envs():
-    # how the zoo applies `env_wrapper: sb3_course.wrappers.OneHotObservation`
-    from rl_zoo3.utils import get_wrapper_class
-
-    wrapper = get_wrapper_class({"env_wrapper": "sb3_course.wrappers.OneHotObservation"})
-    assert wrapper is not None
-    vec_env = make_vec_env("GridWorld-v0", n_envs=2, seed=0, wrapper_class=wrapper)
-    obs = vec_env.reset()
-    assert obs.shape == (2, 16) and obs.dtype == np.float32 and obs.sum(axis=1).tolist() == [1.0, 1.0]
-
-
-def test_one_hot_observation_rejects_other_spaces():
-    with pytest.raises(ValueError, match=r"OneHotObservation needs a Discrete observation space, got Box.*CartPole-v1"):
-        OneHotObservation(gym.make("CartPole-v1"))

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import optuna
 import pytest
+from optuna.storages.journal import JournalFileBackend
 from optuna.trial import TrialState
 
 from sb3_course.cli import main
@@ -71,7 +72,7 @@ def _assert_trials_add_up(study: optuna.Study, n_trials: int) -> None:
 def test_two_workers_share_a_journal_file(tmp_path: Path) -> None:
     storage = str(tmp_path / "study.log")
     _run_workers(storage, tmp_path)
-    backend = optuna.storages.journal.JournalFileBackend(storage)
+    backend = JournalFileBackend(storage)
     _assert_trials_add_up(optuna.load_study(study_name=STUDY, storage=optuna.storages.JournalStorage(backend)), 4)
 
 
@@ -129,7 +130,7 @@ def test_two_workers_share_a_postgres_database(postgres_url: str, tmp_path: Path
 def test_seeds_per_trial(tmp_path: Path) -> None:
     storage = str(tmp_path / "study.log")
     _run_workers(storage, tmp_path, n_workers=1, extra=("--seeds-per-trial", "2"))
-    backend = optuna.storages.journal.JournalFileBackend(storage)
+    backend = JournalFileBackend(storage)
     trials = optuna.load_study(study_name=STUDY, storage=optuna.storages.JournalStorage(backend)).get_trials()
     assert [trial.state for trial in trials] == [TrialState.COMPLETE] * 2
     for trial in trials:

@@ -5,35 +5,15 @@ The value-estimate protocol of the tabular methods: ``action_value(observations,
 
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import pytest
-from gymnasium import spaces
+from helpers import ShiftedSpacesEnv
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_course import SARSA, ExpectedSARSA, QLearning
 from sb3_course.tabular.td import TabularAlgorithm
 
 ALGOS = [QLearning, SARSA, ExpectedSARSA]
-
-
-class ShiftedSpacesEnv(gym.Env):
-    """``Discrete(3, start=10)`` observations, ``Discrete(2, start=-1)`` actions; reward 1 for action -1 in state 11."""
-
-    def __init__(self):
-        self.observation_space = spaces.Discrete(3, start=10)
-        self.action_space = spaces.Discrete(2, start=-1)
-        self.s = 10
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
-        self.s = int(self.np_random.integers(10, 13))
-        return self.s, {}
-
-    def step(self, action: int):
-        reward = float(self.s == 11 and action == -1)
-        self.s = int(self.np_random.integers(10, 13))
-        return self.s, reward, False, False, {}
 
 
 def trained(algo: type[TabularAlgorithm], env: Any, n_steps: int = 2000) -> TabularAlgorithm:

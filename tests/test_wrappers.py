@@ -1,12 +1,10 @@
 """
 The wrappers of ``sb3_course.wrappers``: ``DiscretizeAction`` (Box -> Discrete) and ``OneHotObservation``
-(more of its tests live in test_planning.py): the env checkers, ``gym.make(env.spec)``, save/load of a model
+(Discrete -> one-hot Box): their mappings and errors, the env checkers, ``gym.make(env.spec)``, save/load of a model
 trained on them, and the zoo's ``env_wrapper:`` through the real launcher.
 """
 
-import os
 import subprocess
-import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -19,9 +17,11 @@ import yaml
 from gymnasium import spaces
 from gymnasium.envs.registration import EnvSpec
 from gymnasium.utils.env_checker import check_env as gym_check_env
+from helpers import output, run_module
 from stable_baselines3 import DQN
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.env_checker import check_env
+from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_course import FQI
 from sb3_course.wrappers import DiscretizeAction, OneHotObservation
@@ -38,7 +38,9 @@ class BoxActionEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
         self._steps = 0
-        return np.zeros(self.observation_space.shape, np.float32), {}
+        shape = self.observation_space.shape
+        assert shape is not None
+        return np.zeros(shape, np.float32), {}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         self._steps += 1
@@ -143,6 +145,40 @@ def test_grid_is_read_only():
     assert env.actions[0].tolist() == [-2.0]
 
 
+# ------------------------------------------------------------------------------------------ OneHotObservation
+
+
+def test_one_hot_observation():
+    env = OneHotObservation(gym.make("FrozenLake-v1"))
+    check_env(env)
+    assert env.observation_space == spaces.Box(0.0, 1.0, (16,), np.float32)
+    obs, _ = env.reset(seed=0)
+    assert obs.dtype == np.float32 and obs.tolist() == [1.0] + [0.0] * 15
+    obs, *_ = env.step(2)  # right (slippery: 0, 1 or 4)
+    assert obs.sum() == 1.0 and np.argmax(obs) == env.unwrapped.s
+    # a Discrete space with start != 0: index s - start
+    space_env = gym.make("FrozenLake-v1")
+    space_env.observation_space = spaces.Discrete(16, start=5)
+    shifted = OneHotObservation(space_env)
+    assert shifted.observation(7).tolist() == np.eye(16, dtype=np.float32)[2].tolist()
+
+
+def test_one_hot_observation_from_the_zoo_and_vec_envs():
+    # how the zoo applies `env_wrapper: sb3_course.wrappers.OneHotObservation`
+    from rl_zoo3.utils import get_wrapper_class
+
+    wrapper = get_wrapper_class({"env_wrapper": "sb3_course.wrappers.OneHotObservation"})
+    assert wrapper is not None
+    vec_env = make_vec_env("GridWorld-v0", n_envs=2, seed=0, wrapper_class=wrapper)
+    obs = vec_env.reset()
+    assert obs.shape == (2, 16) and obs.dtype == np.float32 and obs.sum(axis=1).tolist() == [1.0, 1.0]
+
+
+def test_one_hot_observation_rejects_other_spaces():
+    with pytest.raises(ValueError, match=r"OneHotObservation needs a Discrete observation space, got Box.*CartPole-v1"):
+        OneHotObservation(gym.make("CartPole-v1"))
+
+
 # -------------------------------------------------------------------------------------- both wrappers
 
 
@@ -192,6 +228,7 @@ def test_save_load(tmp_path: Path, algo: str, name: str):
     model.learn(300)
     assert model._n_updates > 0
     if isinstance(env, OneHotObservation):
+        assert isinstance(env.observation_space, spaces.Box)
         obs = np.eye(env.observation_space.shape[0], dtype=np.float32)
     else:
         env.observation_space.seed(0)
@@ -200,6 +237,7 @@ def test_save_load(tmp_path: Path, algo: str, name: str):
     model.save(tmp_path / "model.zip")
 
     # loaded with an env re-created from the spec: SB3 checks that its spaces are the saved ones
+    assert env.spec is not None
     loaded = algo_class.load(tmp_path / "model.zip", env=gym.make(env.spec), device="cpu")
     assert loaded.action_space == env.action_space and isinstance(loaded.action_space, spaces.Discrete)
     assert loaded.observation_space == env.observation_space
@@ -211,13 +249,14 @@ def test_save_load(tmp_path: Path, algo: str, name: str):
     vec_env = loaded.get_env()
     assert vec_env is not None
     vec_env.reset()
-    vec_env.step(loaded.predict(vec_env.reset(), deterministic=True)[0])
+    first_obs = vec_env.reset()
+    assert isinstance(first_obs, np.ndarray)
+    vec_env.step(loaded.predict(first_obs, deterministic=True)[0])
 
 
 def test_zoo_wrapper_with_kwargs():
     # how the zoo applies `env_wrapper: [{sb3_course.wrappers.DiscretizeAction: {n_bins: 5}}]`
     from rl_zoo3.utils import get_wrapper_class
-    from stable_baselines3.common.env_util import make_vec_env
 
     wrapper = get_wrapper_class({"env_wrapper": [{"sb3_course.wrappers.DiscretizeAction": {"n_bins": 3}}]})
     assert wrapper is not None
@@ -246,11 +285,8 @@ ZOO_CASES = {
 
 
 def _run(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "MPLBACKEND")}
-    env.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    command = [sys.executable, "-m", "sb3_course", *args]
-    proc = subprocess.run(command, cwd=cwd, env=env, capture_output=True, text=True, timeout=120, check=False)
-    assert proc.returncode == 0, f"{' '.join(command)}\n--- stdout\n{proc.stdout}\n--- stderr\n{proc.stderr}"
+    proc = run_module(*args, cwd=cwd)
+    assert proc.returncode == 0, f"{' '.join(args)}\n{output(proc)}"
     return proc
 
 

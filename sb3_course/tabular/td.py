@@ -286,7 +286,7 @@ class TabularAlgorithm(BaseAlgorithm):
         :param terminated: the episode terminated (False where a time limit truncated it); None: no episode ended
         :return: the TD errors, ``(n_envs,)``
         """
-        # Q(s, a) = q_flat[pairs]: one flat index to read, count duplicates, scatter (0.6-1 us/step less than q[s, a])
+        # Q(s, a) = q_flat[pairs]: one flat index to read, count, scatter (0.6-1 us/step less than q[s, a]: benchmarks.md)
         q_flat, pairs = self._q_flat, states * self._n_actions + actions
         # 1 - terminated (None: no episode ended at this step)
         not_terminal = 1.0 if terminated is None else 1.0 - terminated
@@ -309,7 +309,7 @@ class TabularAlgorithm(BaseAlgorithm):
             self._plan = plan_steps(self, PLAN_STEPS)
             planned = next(self._plan)
         self._current_progress_remaining, self.exploration_rate, self._alpha, self._step_exploration = planned
-        # table indices; no subtraction where the space starts at 0 (1.4-1.7 us of ~18 a step: docs/algorithms/tabular.md)
+        # table indices; no subtraction where the space starts at 0 (1.4-1.7 us of ~18 a step: docs/benchmarks.md)
         obs_start, last_obs = self._observation_start, self._last_obs
         assert isinstance(last_obs, np.ndarray)
         states = last_obs - obs_start if obs_start else last_obs
