@@ -226,23 +226,22 @@ def assert_names_supported(message: str, prefix: str, supported: set[str]) -> No
     assert set(names.split(", ")) == supported, message
 
 
-@pytest.mark.parametrize("algo, make_env", UNSUPPORTED_ACTION_CASES)
-def test_unsupported_action_space(algo, make_env):
-    env = make_env()
-    with pytest.raises(ValueError, match="action space") as excinfo:
-        make_model(algo, env)
-    prefix = f"{algo.__name__} does not support the action space {env.action_space}; supported action spaces: "
-    assert_names_supported(str(excinfo.value), prefix, SUPPORTED_ACTIONS[algo])
+UNSUPPORTED_CASES = [
+    *[pytest.param("action", *case.values, id=f"action-{case.id}") for case in UNSUPPORTED_ACTION_CASES],
+    *[pytest.param("observation", *case.values, id=f"observation-{case.id}") for case in UNSUPPORTED_OBSERVATION_CASES],
+]
 
 
-@pytest.mark.parametrize("algo, make_env", UNSUPPORTED_OBSERVATION_CASES)
-def test_unsupported_observation_space(algo, make_env):
+@pytest.mark.parametrize("kind, algo, make_env", UNSUPPORTED_CASES)
+def test_unsupported_space(kind, algo, make_env):
     env = make_env()
-    with pytest.raises(ValueError, match="observation space") as excinfo:
+    with pytest.raises(ValueError, match=f"{kind} space") as excinfo:
         make_model(algo, env)
-    prefix = f"{algo.__name__} does not support the observation space {env.observation_space}; supported observation spaces: "
-    assert_names_supported(str(excinfo.value), prefix, SUPPORTED_OBSERVATIONS[algo])
-    if algo in TABULAR:
+    space = env.action_space if kind == "action" else env.observation_space
+    prefix = f"{algo.__name__} does not support the {kind} space {space}; supported {kind} spaces: "
+    supported = SUPPORTED_ACTIONS if kind == "action" else SUPPORTED_OBSERVATIONS
+    assert_names_supported(str(excinfo.value), prefix, supported[algo])
+    if kind == "observation" and algo in TABULAR:
         assert re.search(r"supported observation spaces: Discrete$", str(excinfo.value))
 
 

@@ -172,13 +172,18 @@ def test_reinforce_train_in_training_mode(baseline):
     assert extractor.calls and not any(training for training, _, _ in extractor.calls)
 
 
-def test_reinforce_critic_fit_in_training_mode():
-    model = reinforce_model("CartPole-v1", "value", n_value_epochs=3)
+def critic_calls_of_one_update(model: Any) -> Any:
+    """:return: the critic's features extractor, holding the calls of one rollout's update (train()) only"""
     _, callback = model._setup_learn(total_timesteps=200)
     assert model.collect_rollouts(model.get_env(), callback, model.rollout_buffer, n_rollout_steps=1)
     critic = model.policy.vf_features_extractor
     critic.calls.clear()
     model.train()
+    return critic
+
+
+def test_reinforce_critic_fit_in_training_mode():
+    critic = critic_calls_of_one_update(reinforce_model("CartPole-v1", "value", n_value_epochs=3))
     fit_calls = [call for call in critic.calls if call[1]]
     assert len(fit_calls) == 3
     assert all(training for training, _, _ in fit_calls)
@@ -189,12 +194,7 @@ def test_reinforce_value_baseline_computed_in_eval_mode():
     The baseline V(s_t) and the bootstrap V(s_T) are evaluations of the critic, not training steps: they must not
     see dropout noise or batch statistics (SB3's PPO/A2C compute their values in eval mode, during the rollout).
     """
-    model = reinforce_model("Pendulum-v1", "value", n_episodes=2)
-    _, callback = model._setup_learn(total_timesteps=200)
-    assert model.collect_rollouts(model.get_env(), callback, model.rollout_buffer, n_rollout_steps=1)
-    critic = model.policy.vf_features_extractor
-    critic.calls.clear()
-    model.train()
+    critic = critic_calls_of_one_update(reinforce_model("Pendulum-v1", "value", n_episodes=2))
     evaluation_calls = [call for call in critic.calls if not call[1]]
     # V(s_t) of the 40 steps and V(s_T) of the 2 truncated episodes
     assert sorted(size for _, _, size in evaluation_calls) == [2, 40]
