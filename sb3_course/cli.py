@@ -15,6 +15,7 @@ import warnings
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
+from functools import partial
 from typing import Any, NoReturn
 
 from sb3_course.zoo import OFF_POLICY, OUR_ALGOS, default_conf_file, register_with_zoo
@@ -118,6 +119,38 @@ def _shrink_replay_buffer(argv: list[str]) -> Iterator[None]:
         ALGOS[algo] = algo_class
 
 
+@contextmanager
+def _load_safely(prog: str, argv: list[str]) -> Iterator[list[str]]:
+    """
+    Load the zip of the zoo's enjoy/record_video with ``sb3_course.safe_load``, unless our ``--trust-pickle`` is given
+    (removed from the zoo's arguments, which it gives); a zip it refuses exits with one line.
+    """
+    from rl_zoo3.utils import ALGOS
+
+    from sb3_course.common.safe_load import UnsafeFileError, safe_load
+
+    algo, zoo_argv = _peek_args(argv).algo, [arg for arg in argv if arg != "--trust-pickle"]
+    if zoo_argv != argv or algo not in ALGOS:
+        yield zoo_argv
+        return
+    algo_class = ALGOS[algo]
+
+    class _SafeLoad(algo_class):  # type: ignore[misc,valid-type]
+        @classmethod
+        def load(cls, path: Any, env: Any = None, device: Any = "auto", custom_objects: Any = None, **kwargs: Any) -> Any:
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message=".* only as a pickle")  # train_freq...: it only acts
+                return safe_load(path, env, device, algo_class, custom_objects, **kwargs)
+
+    ALGOS[algo] = _SafeLoad
+    try:
+        yield zoo_argv
+    except UnsafeFileError as error:
+        _usage_error(prog, f"{error} (--trust-pickle to un-pickle it)")
+    finally:
+        ALGOS[algo] = algo_class
+
+
 def _usage_error(prog: str, message: str) -> NoReturn:
     """Exit as argparse does on a usage error: one line on stderr, exit code 2."""
     print(f"{prog}: error: {message}", file=sys.stderr)
@@ -147,13 +180,25 @@ def _pop_seeds_per_trial(prog: str, argv: list[str]) -> tuple[int | None, list[s
     return seeds_per_trial, argv
 
 
+def _with_allow_pickle(prog: str, argv: list[str]) -> list[str]:
+    """Our ``--allow-pickle`` (FQI reads a ``.pkl`` dataset, un-pickling it) as ``allow_pickle:True`` in ``-params``."""
+    if "--allow-pickle" not in argv:
+        return argv
+    if _peek_args(argv).algo != "fqi":
+        _usage_error(prog, "argument --allow-pickle: only --algo fqi reads a .pkl dataset")
+    argv = [arg for arg in argv if arg != "--allow-pickle"]
+    # after the last -params (the one argparse keeps), else a new one
+    at = max((i + 1 for i, arg in enumerate(argv) if arg in ("-params", "--hyperparams")), default=None)
+    return [*argv, "--hyperparams", "allow_pickle:True"] if at is None else [*argv[:at], "allow_pickle:True", *argv[at:]]
+
+
 def _train(prog: str, argv: list[str]) -> None:
     from rl_zoo3.train import train
 
     from sb3_course.tuning import TuningOptionError, tuning_experiments
 
     # Our addition for -optimize: `--seeds-per-trial K` (see sb3_course.tuning)
-    seeds_per_trial, argv = _pop_seeds_per_trial(prog, argv)
+    seeds_per_trial, argv = _pop_seeds_per_trial(prog, _with_allow_pickle(prog, argv))
     with _zoo_argv(prog, _with_default_conf(argv)), tuning_experiments(seeds_per_trial):
         try:
             train()
@@ -164,13 +209,13 @@ def _train(prog: str, argv: list[str]) -> None:
 def _enjoy(prog: str, argv: list[str]) -> None:
     from rl_zoo3.enjoy import enjoy
 
-    with _zoo_argv(prog, argv), _shrink_replay_buffer(argv):
+    with _load_safely(prog, argv) as argv, _zoo_argv(prog, argv), _shrink_replay_buffer(argv):
         enjoy()
 
 
 def _record_video(prog: str, argv: list[str]) -> None:
     # rl_zoo3.record_video is a script (all its code is under `if __name__ == "__main__"`)
-    with _zoo_argv(prog, argv), _shrink_replay_buffer(argv):
+    with _load_safely(prog, argv) as argv, _zoo_argv(prog, argv), _shrink_replay_buffer(argv):
         runpy.run_module("rl_zoo3.record_video", run_name="__main__", alter_sys=False)
 
 
@@ -247,9 +292,11 @@ def _collect(prog: str, argv: list[str]) -> None:
     parser.add_argument("--epsilon", type=float, default=0.0, help="probability of a random action instead of the model's")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="auto")
+    parser.add_argument("--trust-pickle", action="store_true", help="load --model with the zoo's load, which un-pickles it")
     args = parser.parse_args(argv)
     from rl_zoo3.utils import ALGOS
 
+    from sb3_course.common.safe_load import UnsafeFileError, safe_load
     from sb3_course.offline.collect import collect_dataset
 
     model = None
@@ -257,13 +304,29 @@ def _collect(prog: str, argv: list[str]) -> None:
         if args.algo not in ALGOS:
             parser.error(f"--model needs --algo, one of: {', '.join(sorted(ALGOS))} (got {args.algo!r})")
         small_buffer: dict[str, Any] = {"buffer_size": 1} if args.algo in OFF_POLICY else {}
-        model = ALGOS[args.algo].load(args.model, device=args.device, **small_buffer)
+        try:
+            load = ALGOS[args.algo].load if args.trust_pickle else partial(safe_load, algo=ALGOS[args.algo])
+            model = load(args.model, device=args.device, **small_buffer)
+        except UnsafeFileError as error:
+            parser.error(f"{error} (--trust-pickle to un-pickle it)")
     dataset = collect_dataset(args.env, args.dataset_id, args.n_steps, model=model, epsilon=args.epsilon, seed=args.seed)
     print(f"Recorded {dataset.total_steps} steps in {dataset.total_episodes} episodes as Minari dataset {args.dataset_id!r}")
 
 
+def _convert_buffer(prog: str, argv: list[str]) -> None:
+    from sb3_course.offline.convert import main
+
+    main(prog, argv)
+
+
 def _compare(prog: str, argv: list[str]) -> None:
     from sb3_course.compare.cli import main
+
+    main(prog, argv)
+
+
+def _evaluate_offline(prog: str, argv: list[str]) -> None:
+    from sb3_course.offline.evaluate import main
 
     main(prog, argv)
 
@@ -274,13 +337,15 @@ COMMANDS: dict[str, Command] = {
         "train an agent (rl_zoo3.train, our hyperparams/<algo>.yml by default for our algorithms; "
         "-optimize also takes --seeds-per-trial K)",
     ),
-    "enjoy": Command(_enjoy, "run a trained agent (rl_zoo3.enjoy)"),
-    "record-video": Command(_record_video, "record a video of a trained agent (rl_zoo3.record_video)"),
+    "enjoy": Command(_enjoy, "run a trained agent (rl_zoo3.enjoy; its zip loaded un-pickling nothing, unless --trust-pickle)"),
+    "record-video": Command(_record_video, "record a video of a trained agent (rl_zoo3.record_video, --trust-pickle too)"),
     "plot-train": Command(_plot_train, "plot training curves (rl_zoo3.plots.plot_train, plus -o/--output FILE to save)"),
     "all-plots": Command(_all_plots, "plot evaluation results and print a table (rl_zoo3.plots.all_plots)"),
     "plot-from-file": Command(_plot_from_file, "plot post-processed results (rl_zoo3.plots.plot_from_file)"),
     "collect": Command(_collect, "record a local Minari dataset with a saved model or random actions (for offline FQI)"),
+    "convert-buffer": Command(_convert_buffer, "turn a replay buffer .pkl you trust into a Minari dataset (un-pickles it)"),
     "compare": Command(_compare, "train algorithms over seeds and envs, report IQMs with bootstrap CIs (rliable)"),
+    "evaluate-offline": Command(_evaluate_offline, "rank saved models by Fitted Q Evaluation of a dataset (sb3_course.FQE)"),
 }
 
 

@@ -228,7 +228,9 @@ def test_collection_model_path_saved(tmp_path):
     model = identity_fqi("discrete", collection_policy=path)
     model.learn(40)
     model.save(tmp_path / "model.zip")
-    loaded = FQI.load(tmp_path / "model.zip", env=identity_env("discrete", FQI_EP_LENGTH), device="cpu")
+    loaded = FQI.load(
+        tmp_path / "model.zip", env=identity_env("discrete", FQI_EP_LENGTH), device="cpu", collection_policy=path
+    )
     assert loaded.collection_policy == path
     loaded.learn(40, reset_num_timesteps=False)
     # loaded when collection starts, with a replay buffer of 1 (it only acts)

@@ -88,7 +88,7 @@ def test_offline_never_steps_the_env(minari_env: Path, tmp_path: Path, source: s
                 pickle.dump(buffer, file)
             dataset = str(tmp_path / "dataset.pkl")
     env = CountSteps(gym.make("CartPole-v1"))
-    model = offline(env, dataset)
+    model = offline(env, dataset, allow_pickle=True)
     assert model.replay_buffer.size() == N_CARTPOLE
     model.learn(500)
     assert env.n_steps == 0
@@ -258,7 +258,7 @@ def test_dataset_spaces_must_match(minari_env, tmp_path):
         pickle.dump(buffer, file)
     for dataset in (buffer, str(tmp_path / "identity.pkl")):
         with pytest.raises(ValueError, match="observation space"):
-            offline(cartpole, dataset)
+            offline(cartpole, dataset, allow_pickle=True)
     with pytest.raises(ValueError, match="observation space"):
         offline(IdentityEnv(4), "test/cartpole-random-v0")
     # same observations, other actions
@@ -282,13 +282,13 @@ def test_bad_pkl_files(tmp_path):
     env = gym.make("CartPole-v1")
     (tmp_path / "corrupt.pkl").write_bytes(b"this is not a pickle")
     with pytest.raises(ValueError, match=r"Could not read .*corrupt\.pkl"):
-        offline(env, str(tmp_path / "corrupt.pkl"))
+        offline(env, str(tmp_path / "corrupt.pkl"), allow_pickle=True)
     with pytest.raises(ValueError, match=r"missing\.pkl"):
         offline(env, str(tmp_path / "missing.pkl"))
     with open(tmp_path / "other.pkl", "wb") as file:
         pickle.dump({"not": "a buffer"}, file)
     with pytest.raises(ValueError, match="ReplayBuffer"):
-        offline(env, str(tmp_path / "other.pkl"))
+        offline(env, str(tmp_path / "other.pkl"), allow_pickle=True)
 
 
 def test_unusable_buffers():
@@ -347,12 +347,12 @@ def collected_buffer(kind: str, n: int = 200) -> ReplayBuffer:
 
 
 def test_offline_pkl_dataset_survives(tmp_path):
-    """A .pkl dataset path is saved with the model; the loaded model gets its dataset back at the next learn()."""
+    """A .pkl dataset path is saved with the model; the loaded model, given it again, reads it at the next learn()."""
     online = identity_fqi("discrete", buffer_size=200, collection_policy="random")
     online.learn(200)
     online.save_replay_buffer(tmp_path / "dataset.pkl")
     dataset = str(tmp_path / "dataset.pkl")
-    model = identity_fqi("discrete", env=CountSteps(identity_env("discrete", 20)), dataset=dataset)
+    model = identity_fqi("discrete", env=CountSteps(identity_env("discrete", 20)), dataset=dataset, allow_pickle=True)
     assert model.replay_buffer.size() == 200
     model.learn(14)
     model.save(tmp_path / "offline.zip")
@@ -360,7 +360,7 @@ def test_offline_pkl_dataset_survives(tmp_path):
         assert json.loads(archive.read("data"))["dataset"] == dataset
 
     env = CountSteps(identity_env("discrete", 20))
-    loaded = FQI.load(tmp_path / "offline.zip", env=env, device="cpu")
+    loaded = FQI.load(tmp_path / "offline.zip", env=env, device="cpu", dataset=dataset, allow_pickle=True)
     assert loaded.dataset == dataset
     assert loaded.replay_buffer.buffer_size == 1  # not loaded until it trains
     loaded.learn(14, reset_num_timesteps=False)
@@ -382,7 +382,7 @@ def test_offline_minari_dataset_survives(tmp_path: Path, monkeypatch: pytest.Mon
     model.learn(20)
     model.save(tmp_path / "offline.zip")
     env = CountSteps(gym.make("CartPole-v1"))
-    loaded = FQI.load(tmp_path / "offline.zip", env=env, device="cpu")
+    loaded = FQI.load(tmp_path / "offline.zip", env=env, device="cpu", dataset="test/saveload-v0")
     assert loaded.dataset == "test/saveload-v0"
     assert (loaded.n_iterations, loaded.gradient_steps, loaded.batch_size) == (1, 10, 16)
     loaded.learn(20, reset_num_timesteps=False)

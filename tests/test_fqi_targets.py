@@ -20,7 +20,7 @@ from torch import nn
 
 import sb3_course.fqi.fqi as fqi_module
 from sb3_course import FQI
-from sb3_course.fqi.dataset import sample_minibatches
+from sb3_course.common.transitions import sample_minibatches
 
 GAMMA = 0.9
 
@@ -308,7 +308,7 @@ def test_truncation_bootstraps_infinite_horizon(double_q):
 
 def test_minibatches_gathered_in_blocks_are_the_per_step_draws(monkeypatch):
     """Gathering many steps' minibatches at once draws exactly what one draw per step would (same RNG stream)."""
-    import sb3_course.fqi.dataset as dataset_module
+    import sb3_course.common.transitions as dataset_module
 
     model = make_model(DISCRETE, gradient_steps=7, batch_size=4)
     data = model.transitions()

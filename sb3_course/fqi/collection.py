@@ -1,22 +1,29 @@
 """
 How FQI collects its dataset: epsilon-greedy on its own iterate, uniformly random, or epsilon-greedy on another
-model, given or saved (see docs/algorithms/fqi.md).
+model, given or saved (see docs/algorithms/fqi.md); and the files a saved FQI names, which a loaded one does not open.
 """
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 
 from sb3_course.common.exploration import epsilon_greedy
 from sb3_course.common.models import load_collection_model, split_model_spec
 from sb3_course.common.obs import Observation, first_array
+from sb3_course.offline.datasets import load_dataset
 
 COLLECTION_POLICIES = ("epsilon_greedy", "random")
+# what a saved FQI names on disk (a dataset path or Minari id, a collection model's zip): a zip from a stranger could
+# point anywhere, so a loaded model opens them only if the caller gives them again
+FILE_FIELDS = ("dataset", "collection_policy")
 
 
 def is_collection_policy(policy: Any) -> bool:
@@ -36,6 +43,56 @@ def load_collector(spec: str | Path, device: th.device | str) -> BaseAlgorithm:
         raise ValueError(f"No saved model {str(path)!r}: collection_policy must be one of {COLLECTION_POLICIES}, "
                          "a model, or the path of a saved model ('ALGO:PATH' or 'PATH')")  # fmt: skip
     return load_collection_model(spec, device)
+
+
+def collector(model: Any) -> BaseAlgorithm:
+    """:return: the model whose greedy actions FQI ``model`` collects: itself, or the collection model (loaded once)"""
+    if isinstance(model.collection_policy, BaseAlgorithm):
+        return model.collection_policy
+    if model.collection_policy in COLLECTION_POLICIES:
+        return model
+    if model._collection_model is None:
+        require_given(model, "collection_policy")
+        model._collection_model = load_collector(model.collection_policy, model.device)
+    return model._collection_model
+
+
+def collection_actions(
+    model: Any, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
+    """FQI's ``_sample_action``: the actions to step the envs with, and to store (``Box``: scaled to [-1, 1])."""
+    if model.collection_policy == "random" or model.num_timesteps < learning_starts:
+        action = np.array([model.action_space.sample() for _ in range(n_envs)])
+    else:
+        assert model._last_obs is not None, "self._last_obs was not set"
+        action = noisy_epsilon_greedy(collector(model), model._last_obs, model.exploration_rate, model.policy, action_noise)
+    if isinstance(model.action_space, spaces.Box):
+        # SB3's off-policy buffers store Box actions scaled to [-1, 1]
+        return action, model.policy.scale_action(action)
+    return action, action
+
+
+def files_named_in_zip(model: Any, given: Mapping[str, Any]) -> set[str]:
+    """:return: the ``FILE_FIELDS`` of a just-loaded FQI that name a file read from its zip, not ``given`` by the caller"""
+    named = {name: getattr(model, name, None) for name in FILE_FIELDS if name not in given}
+    return {name for name, value in named.items() if isinstance(value, (str, Path)) and value not in COLLECTION_POLICIES}
+
+
+def load_offline_dataset(model: Any) -> ReplayBuffer:
+    """:return: the offline dataset of FQI ``model``, read (unless only the zip it was loaded from names it)"""
+    require_given(model, "dataset")
+    return load_dataset(model.dataset, model.observation_space, model.action_space, model.device, model.allow_pickle)
+
+
+def require_given(model: Any, name: str) -> None:
+    """:raises ValueError: when the field ``name`` of a loaded FQI names a file that only its zip gave"""
+    if name in model._files_named_in_zip:
+        value = str(getattr(model, name))
+        trust = ", allow_pickle=True" if value.endswith(".pkl") else ""
+        raise ValueError(
+            f"This model was loaded from a zip that names the {name} {value!r}; a loaded model opens no file named "
+            f"inside its zip: if you trust it, give it again: FQI.load(path, {name}={value!r}{trust})"
+        )
 
 
 def noisy_epsilon_greedy(

@@ -21,10 +21,9 @@ from torch.nn import functional as F
 from sb3_course.common.checks import require, require_positive_int
 from sb3_course.common.obs import Observation, first_array, take
 from sb3_course.common.spaces import check_spaces
-from sb3_course.fqi.collection import COLLECTION_POLICIES, is_collection_policy, load_collector, noisy_epsilon_greedy
-from sb3_course.fqi.dataset import Transitions, sample_minibatches
+from sb3_course.common.transitions import Transitions, sample_minibatches
+from sb3_course.fqi import collection
 from sb3_course.fqi.policies import CONTINUOUS_POLICIES, CEMQPolicy, CnnPolicy, FQIPolicy, MlpPolicy, MultiInputPolicy
-from sb3_course.offline.datasets import load_dataset
 
 SelfFQI = TypeVar("SelfFQI", bound="FQI")
 
@@ -70,6 +69,8 @@ class FQI(OffPolicyAlgorithm):
         SB3's TD3 (e.g. ``OrnsteinUhlenbeckActionNoise``); the epsilon-greedy random actions still apply on top
     :param dataset: offline dataset: a local Minari dataset id, a ``.pkl`` replay buffer path or a ``ReplayBuffer``;
         ``learn()`` then never steps the env, and one timestep is one gradient step
+    :param allow_pickle: read a ``.pkl`` dataset, which un-pickles (runs) it: only for a file you trust (not saved:
+        give it again to ``FQI.load``, with the ``dataset``, as a loaded model opens no file its zip names)
     :param replay_buffer_class: Replay buffer class to use (not ``HerReplayBuffer``: FQI fits the stored transitions)
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation
     :param stats_window_size: Window size for the rollout logging
@@ -113,6 +114,7 @@ class FQI(OffPolicyAlgorithm):
         exploration_final_eps: float = 0.05,
         action_noise: ActionNoise | None = None,
         dataset: str | ReplayBuffer | None = None,
+        allow_pickle: bool = False,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
@@ -162,12 +164,14 @@ class FQI(OffPolicyAlgorithm):
         self.dataset = dataset
         # saved with the model: a dataset given as a ReplayBuffer object is not, and must be given again to train
         self.offline = dataset is not None
+        self.allow_pickle = allow_pickle
+        self._files_named_in_zip: set[str] = set()  # set by load: they are opened only if given again
         self._n_iterations = 0
         self._check_hyperparameters()
         if _init_setup_model:
             self._setup_model()
             if dataset is not None:
-                self.replay_buffer = load_dataset(dataset, self.observation_space, self.action_space, self.device)
+                self.replay_buffer = collection.load_offline_dataset(self)
 
     def _check_hyperparameters(self) -> None:
         check = partial(require, self)
@@ -179,8 +183,8 @@ class FQI(OffPolicyAlgorithm):
         check(self.target_batch_size >= 1, "target_batch_size", "an integer >= 1")
         for name in ("exploration_fraction", "exploration_initial_eps", "exploration_final_eps"):
             check(0.0 <= getattr(self, name) <= 1.0, name, "a float in [0, 1]")
-        accepted = f"one of {COLLECTION_POLICIES}, a SB3 model, or the path of a saved one ('ALGO:PATH' or 'PATH')"
-        check(is_collection_policy(self.collection_policy), "collection_policy", accepted)
+        accepted = f"one of {collection.COLLECTION_POLICIES}, a SB3 model, or the path of a saved one ('ALGO:PATH' or 'PATH')"
+        check(collection.is_collection_policy(self.collection_policy), "collection_policy", accepted)
         check(callable(self.learning_rate) or self.learning_rate > 0, "learning_rate", "a float > 0 or a schedule")
 
     def _setup_model(self) -> None:
@@ -306,7 +310,7 @@ class FQI(OffPolicyAlgorithm):
                              "load it with FQI.load(path, dataset=buffer) to train it again")  # fmt: skip
         # fully offline, the env never steps; a loaded model gets its dataset back only when it trains again
         if self.replay_buffer.size() <= 1:
-            self.replay_buffer = load_dataset(self.dataset, self.observation_space, self.action_space, self.device)
+            self.replay_buffer = collection.load_offline_dataset(self)
         # BaseAlgorithm's set-up: OffPolicyAlgorithm's would mark the dataset's last transition as done
         total_timesteps, callback = BaseAlgorithm._setup_learn(
             self, total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
@@ -329,28 +333,10 @@ class FQI(OffPolicyAlgorithm):
         self.exploration_rate = self.exploration_schedule(self._current_progress_remaining)
         self.logger.record("rollout/exploration_rate", self.exploration_rate)
 
-    def _collector(self) -> BaseAlgorithm:
-        """The model whose greedy actions are collected: ourselves, or the given collection model."""
-        if isinstance(self.collection_policy, BaseAlgorithm):
-            return self.collection_policy
-        if self.collection_policy in COLLECTION_POLICIES:
-            return self
-        if self._collection_model is None:
-            self._collection_model = load_collector(self.collection_policy, self.device)
-        return self._collection_model
-
     def _sample_action(
         self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
     ) -> tuple[np.ndarray, np.ndarray]:
-        if self.collection_policy == "random" or self.num_timesteps < learning_starts:
-            action = np.array([self.action_space.sample() for _ in range(n_envs)])
-        else:
-            assert self._last_obs is not None, "self._last_obs was not set"
-            action = noisy_epsilon_greedy(self._collector(), self._last_obs, self.exploration_rate, self.policy, action_noise)
-        if isinstance(self.action_space, spaces.Box):
-            # SB3's off-policy buffers store Box actions scaled to [-1, 1]
-            return action, self.policy.scale_action(action)
-        return action, action
+        return collection.collection_actions(self, learning_starts, action_noise, n_envs)
 
     def predict(
         self,
@@ -387,12 +373,25 @@ class FQI(OffPolicyAlgorithm):
 
     def _excluded_save_params(self) -> list[str]:
         # the dataset stays where it is (a ReplayBuffer object is excluded); the collection model is not saved
-        excluded = [*super()._excluded_save_params(), "_collection_model", "exploration_schedule"]
+        excluded = [*super()._excluded_save_params(), "_collection_model", "exploration_schedule", "allow_pickle"]
+        excluded.append("_files_named_in_zip")
         if not isinstance(self.dataset, (str, Path)):
             excluded.append("dataset")
         if isinstance(self.collection_policy, BaseAlgorithm):
             excluded.append("collection_policy")
         return excluded
+
+    @classmethod
+    def load(cls: type[SelfFQI], path: Any, *args: Any, **kwargs: Any) -> SelfFQI:  # type: ignore[override]
+        """``BaseAlgorithm.load``; the dataset and collection model its zip names are used only if given again."""
+        model = super().load(path, *args, **kwargs)
+        model._after_load({**(kwargs.get("custom_objects") or {}), **kwargs})
+        return model
+
+    def _after_load(self, given: dict[str, Any]) -> None:
+        """After ``FQI.load`` / ``sb3_course.safe_load``: trust what the caller gives again, not what the zip says."""
+        self.allow_pickle = bool(given.get("allow_pickle", False))
+        self._files_named_in_zip = collection.files_named_in_zip(self, given)
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "policy.optimizer"], []

@@ -9,6 +9,8 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
 from stable_baselines3.common.save_util import load_from_pkl
 
+from sb3_course.common.safe_load import UnsafeFileError
+
 
 def _check_spaces(name: str, observation_space: spaces.Space, action_space: spaces.Space, buffer: ReplayBuffer) -> None:
     for kind, expected, found in [
@@ -92,11 +94,43 @@ def minari_to_replay_buffer(
     return buffer
 
 
+def read_pickled_buffer(path: str | Path, device: th.device | str = "cpu") -> ReplayBuffer:
+    """
+    Un-pickle a replay buffer saved with ``model.save_replay_buffer``: this runs whatever the file holds, so only for a
+    file you trust.
+
+    :param path: the ``.pkl`` file
+    :param device: device of the buffer's samples
+    :return: the buffer (a SB3 ``ReplayBuffer``)
+    """
+    if not Path(path).is_file():
+        raise ValueError(f"No replay buffer file {str(path)!r}")
+    try:
+        buffer = load_from_pkl(path)
+    except Exception as error:
+        raise ValueError(f"Could not read the replay buffer {str(path)!r}: {error}") from error
+    if not isinstance(buffer, ReplayBuffer):
+        raise ValueError(f"{str(path)!r} holds a {type(buffer).__name__}, not a SB3 ReplayBuffer")
+    buffer.device = th.device(device)  # the buffer's device after load (SB3 #1561)
+    return buffer
+
+
+def check_buffer(buffer: ReplayBuffer) -> None:
+    """:raises ValueError: unless ``buffer`` holds transitions, without ``optimize_memory_usage``"""
+    if buffer.size() == 0:
+        raise ValueError("The replay buffer holds no transition")
+    if buffer.optimize_memory_usage:
+        raise ValueError(
+            "Replay buffers with optimize_memory_usage=True are not supported: s' is wrong at truncation (SB3 #934)"
+        )
+
+
 def load_dataset(
     dataset: str | Path | ReplayBuffer,
     observation_space: spaces.Space,
     action_space: spaces.Space,
     device: th.device | str = "cpu",
+    allow_pickle: bool = False,
 ) -> ReplayBuffer:
     """
     :param dataset: a replay buffer, the path of one saved with ``model.save_replay_buffer`` (``.pkl``), or the id
@@ -104,29 +138,24 @@ def load_dataset(
     :param observation_space: the env's observation space, which the dataset's must equal
     :param action_space: the env's action space, which the dataset's must equal
     :param device: device of the buffer's samples
+    :param allow_pickle: read a ``.pkl`` file, which un-pickles (runs) what it holds: only for a file you trust
     :return: the dataset as a replay buffer
+    :raises UnsafeFileError: for a ``.pkl`` file without ``allow_pickle``
     """
     if isinstance(dataset, ReplayBuffer):
         buffer = dataset
     elif str(dataset).endswith(".pkl"):
-        if not Path(dataset).is_file():
-            raise ValueError(f"No replay buffer file {str(dataset)!r}")
-        try:
-            buffer = load_from_pkl(dataset)
-        except Exception as error:
-            raise ValueError(f"Could not read the replay buffer {str(dataset)!r}: {error}") from error
-        if not isinstance(buffer, ReplayBuffer):
-            raise ValueError(f"{str(dataset)!r} holds a {type(buffer).__name__}, not a SB3 ReplayBuffer")
-        buffer.device = th.device(device)  # the buffer's device after load (SB3 #1561)
+        if Path(dataset).is_file() and not allow_pickle:
+            raise UnsafeFileError(
+                f"Refusing to un-pickle the replay buffer {str(dataset)!r}: a pickle runs code. If you trust it, convert "
+                f"it once with `sb3-course convert-buffer {dataset} --dataset-id ID` and use the Minari dataset ID, "
+                "or pass allow_pickle=True (`sb3-course train --algo fqi ... --allow-pickle`)"
+            )
+        buffer = read_pickled_buffer(dataset, device)
     else:
         return minari_to_replay_buffer(str(dataset), observation_space, action_space, device)
     _check_spaces(
         str(dataset) if not isinstance(dataset, ReplayBuffer) else "replay buffer", observation_space, action_space, buffer
     )
-    if buffer.size() == 0:
-        raise ValueError("The replay buffer holds no transition")
-    if buffer.optimize_memory_usage:
-        raise ValueError(
-            "Replay buffers with optimize_memory_usage=True are not supported: s' is wrong at truncation (SB3 #934)"
-        )
+    check_buffer(buffer)
     return buffer

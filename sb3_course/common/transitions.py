@@ -1,6 +1,6 @@
 """
-The dataset ``{(s_i, a_i, r_i, s'_i)}`` of fitted Q-iteration: the replay buffer as flat arrays, and the sampler that
-draws the regression's minibatches from it (see docs/algorithms/fqi.md).
+The dataset ``{(s_i, a_i, r_i, s'_i)}`` of the fitted methods (FQI, FQE): the replay buffer as flat arrays, and the
+sampler that draws the regressions' minibatches from it (see docs/algorithms/fqi.md).
 """
 
 from collections.abc import Callable, Iterator
