@@ -37,7 +37,8 @@ for name in "${names[@]}"; do
         --seed-list 10 11 12 13 14 15 16 17 18 19 -n 200000 --eval-freq 20000 --eval-episodes 100 ;;
     cliffwalking_tabular) run "$name" --envs CliffWalking-v1 --algos qlearning sarsa expected_sarsa \
         --seed-list 10 11 12 13 14 15 16 17 18 19 -n 100000 --eval-freq 10000 --eval-episodes 10 \
-        --threshold CliffWalking-v1=-13 ;;
+        --threshold CliffWalking-v1=-13 --env-kwargs max_episode_steps:100 ;;  # (no time limit of its own: a greedy
+        # policy that walks in circles would never end an evaluation episode)
     *) echo "unknown reference $name" >&2; exit 2 ;;
     esac
 done

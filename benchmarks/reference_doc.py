@@ -61,11 +61,15 @@ def section(name: str, data: dict[str, Any]) -> str:
             "| algo | final return IQM [95% CI] | median | mean | steps to threshold: median / IQM (n) | stable | wall (s) |"
         )
         out.append("|---|---|---|---|---|---|---|")
+        # (returns of order 1, FrozenLake's, get 3 decimals)
+        digits = 3 if abs(summary["threshold"]) < 10 else 1
         for algo, stats in summary["algos"].items():
             final, steps, stable = stats["final_return"], stats["steps_to_threshold"], stats["stable"]
+            low, high = final["ci"]
             out.append(
-                f"| {algo} | {_number(final['iqm'])} [{_number(final['ci'][0])}, {_number(final['ci'][1])}] | "
-                f"{_number(final['median'])} | {_number(final['mean'])} | {_steps(steps['median'])} / {_steps(steps['iqm'])} "
+                f"| {algo} | {_number(final['iqm'], digits)} [{_number(low, digits)}, {_number(high, digits)}] | "
+                f"{_number(final['median'], digits)} | {_number(final['mean'], digits)} | "
+                f"{_steps(steps['median'])} / {_steps(steps['iqm'])} "
                 f"({steps['reached']}/{steps['n_runs']}) | {stable['n']}/{stable['n_runs']} | {stats['wall_s']:.0f} |"
             )
     verdicts = _verdicts(data["summary"]["aggregate"]["probability_of_improvement"])
