@@ -3,6 +3,7 @@
 # importing sb3_course.envs registers GridWorld-v0 with gymnasium
 from sb3_course import envs  # noqa: F401
 from sb3_course.common.safe_load import safe_load
+from sb3_course.common.spaces import UnsupportedSpaceError
 from sb3_course.fqi import FQI
 from sb3_course.offline.fqe import FQE
 from sb3_course.reinforce import REINFORCE
@@ -21,4 +22,15 @@ def register_with_zoo() -> None:
     _register()
 
 
-__all__ = ["FQE", "FQI", "REINFORCE", "SARSA", "ExpectedSARSA", "QLearning", "__version__", "register_with_zoo", "safe_load"]
+__all__ = [
+    "FQE",
+    "FQI",
+    "REINFORCE",
+    "SARSA",
+    "ExpectedSARSA",
+    "QLearning",
+    "UnsupportedSpaceError",
+    "__version__",
+    "register_with_zoo",
+    "safe_load",
+]

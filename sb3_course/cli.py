@@ -3,7 +3,8 @@
 
 Each subcommand takes the zoo's own arguments and runs the zoo's own code, e.g.
 ``sb3-course train --algo reinforce --env CartPole-v1`` is ``python -m rl_zoo3.train ...`` plus our algorithms,
-with ``--conf-file`` defaulting to our ``hyperparams/<algo>.yml`` for our algorithms.
+with ``--conf-file`` defaulting to our ``hyperparams/<algo>.yml`` for our algorithms. The inputs are checked before
+the zoo makes an env (sb3_course.cli_checks), and a user error is one line, exit status 2 (sb3_course.cli_errors).
 To add a subcommand, write a ``run(prog, argv)`` function and add one line to ``COMMANDS``.
 """
 
@@ -18,6 +19,15 @@ from dataclasses import dataclass
 from functools import partial
 from typing import Any, NoReturn
 
+from sb3_course.cli_checks import (
+    check_dataset_id,
+    check_saved_by,
+    check_trained_agent,
+    checked_hyperparameters,
+    checked_loading,
+    model_file,
+)
+from sb3_course.cli_errors import TRACEBACK_OPTION, one_line_usage_errors, pop_traceback, reported_errors, usage_error
 from sb3_course.zoo import OFF_POLICY, OUR_ALGOS, default_conf_file, register_with_zoo
 
 
@@ -46,18 +56,19 @@ class _QuietParser(argparse.ArgumentParser):
 
 def _peek_args(argv: Sequence[str]) -> argparse.Namespace:
     """
-    Read ``--algo`` and ``--conf-file`` from the zoo arguments without consuming them.
+    Read ``--algo``, ``--conf-file`` and ``-i`` from the zoo arguments without consuming them.
 
     :param argv: the arguments given to the zoo
-    :return: namespace with ``algo`` and ``conf_file`` (None when absent or unparsable)
+    :return: namespace with ``algo``, ``conf_file`` and ``trained_agent`` (None when absent or unparsable)
     """
     parser = _QuietParser(add_help=False)
     parser.add_argument("--algo", type=str, default=None)
     parser.add_argument("-conf", "--conf-file", type=str, default=None)
+    parser.add_argument("-i", "--trained-agent", type=str, default=None)
     try:
         args, _ = parser.parse_known_args(list(argv))
     except _PreParseError:
-        args = argparse.Namespace(algo=None, conf_file=None)
+        args = argparse.Namespace(algo=None, conf_file=None, trained_agent=None)
     return args
 
 
@@ -90,73 +101,6 @@ def _zoo_argv(prog: str, argv: list[str]) -> Iterator[None]:
         sys.argv = saved
 
 
-@contextmanager
-def _shrink_replay_buffer(argv: list[str]) -> Iterator[None]:
-    """
-    Load our off-policy algorithms with ``buffer_size=1`` in the zoo's enjoy/record_video,
-    as the zoo does for its own hard-coded ``off_policy_algos``.
-
-    :param argv: the zoo enjoy/record_video arguments
-    """
-    from rl_zoo3.utils import ALGOS
-
-    algo = _peek_args(argv).algo
-    if algo not in OFF_POLICY or algo not in ALGOS:
-        yield
-        return
-    algo_class = ALGOS[algo]
-
-    class _SmallBuffer(algo_class):  # type: ignore[misc,valid-type]
-        @classmethod
-        def load(cls, *args: Any, **kwargs: Any) -> Any:
-            kwargs.setdefault("buffer_size", 1)
-            return algo_class.load(*args, **kwargs)
-
-    ALGOS[algo] = _SmallBuffer
-    try:
-        yield
-    finally:
-        ALGOS[algo] = algo_class
-
-
-@contextmanager
-def _load_safely(prog: str, argv: list[str]) -> Iterator[list[str]]:
-    """
-    Load the zip of the zoo's enjoy/record_video with ``sb3_course.safe_load``, unless our ``--trust-pickle`` is given
-    (removed from the zoo's arguments, which it gives); a zip it refuses exits with one line.
-    """
-    from rl_zoo3.utils import ALGOS
-
-    from sb3_course.common.safe_load import UnsafeFileError, safe_load
-
-    algo, zoo_argv = _peek_args(argv).algo, [arg for arg in argv if arg != "--trust-pickle"]
-    if zoo_argv != argv or algo not in ALGOS:
-        yield zoo_argv
-        return
-    algo_class = ALGOS[algo]
-
-    class _SafeLoad(algo_class):  # type: ignore[misc,valid-type]
-        @classmethod
-        def load(cls, path: Any, env: Any = None, device: Any = "auto", custom_objects: Any = None, **kwargs: Any) -> Any:
-            with warnings.catch_warnings():
-                warnings.filterwarnings("ignore", message=".* only as a pickle")  # train_freq...: it only acts
-                return safe_load(path, env, device, algo_class, custom_objects, **kwargs)
-
-    ALGOS[algo] = _SafeLoad
-    try:
-        yield zoo_argv
-    except UnsafeFileError as error:
-        _usage_error(prog, f"{error} (--trust-pickle to un-pickle it)")
-    finally:
-        ALGOS[algo] = algo_class
-
-
-def _usage_error(prog: str, message: str) -> NoReturn:
-    """Exit as argparse does on a usage error: one line on stderr, exit code 2."""
-    print(f"{prog}: error: {message}", file=sys.stderr)
-    sys.exit(2)
-
-
 def _pop_seeds_per_trial(prog: str, argv: list[str]) -> tuple[int | None, list[str]]:
     """
     Remove our ``--seeds-per-trial K`` from the zoo train arguments (the zoo's parser does not know it).
@@ -167,7 +111,7 @@ def _pop_seeds_per_trial(prog: str, argv: list[str]) -> tuple[int | None, list[s
     """
     names = ("--seeds-per-trial",)
     if argv and argv[-1] in names:
-        _usage_error(prog, "argument --seeds-per-trial: expected one integer K >= 1")
+        usage_error(prog, "argument --seeds-per-trial: expected one integer K >= 1")
     value, argv = _pop_option(argv, names)
     if value is None:
         return None, argv
@@ -176,7 +120,7 @@ def _pop_seeds_per_trial(prog: str, argv: list[str]) -> tuple[int | None, list[s
     except ValueError:
         seeds_per_trial = 0
     if seeds_per_trial < 1:
-        _usage_error(prog, f"argument --seeds-per-trial: expected one integer K >= 1, got {value!r}")
+        usage_error(prog, f"argument --seeds-per-trial: expected one integer K >= 1, got {value!r}")
     return seeds_per_trial, argv
 
 
@@ -185,7 +129,7 @@ def _with_allow_pickle(prog: str, argv: list[str]) -> list[str]:
     if "--allow-pickle" not in argv:
         return argv
     if _peek_args(argv).algo != "fqi":
-        _usage_error(prog, "argument --allow-pickle: only --algo fqi reads a .pkl dataset")
+        usage_error(prog, "argument --allow-pickle: only --algo fqi reads a .pkl dataset")
     argv = [arg for arg in argv if arg != "--allow-pickle"]
     # after the last -params (the one argparse keeps), else a new one
     at = max((i + 1 for i, arg in enumerate(argv) if arg in ("-params", "--hyperparams")), default=None)
@@ -195,27 +139,29 @@ def _with_allow_pickle(prog: str, argv: list[str]) -> list[str]:
 def _train(prog: str, argv: list[str]) -> None:
     from rl_zoo3.train import train
 
+    from sb3_course.resume import safe_training
     from sb3_course.tuning import TuningOptionError, tuning_experiments
 
     # Our addition for -optimize: `--seeds-per-trial K` (see sb3_course.tuning)
     seeds_per_trial, argv = _pop_seeds_per_trial(prog, _with_allow_pickle(prog, argv))
-    with _zoo_argv(prog, _with_default_conf(argv)), tuning_experiments(seeds_per_trial):
+    check_trained_agent(_peek_args(argv).algo, _peek_args(argv).trained_agent)
+    with safe_training(prog, argv) as argv, _zoo_argv(prog, _with_default_conf(argv)), tuning_experiments(seeds_per_trial):
         try:
             train()
         except TuningOptionError as error:
-            _usage_error(prog, str(error))
+            usage_error(prog, str(error))
 
 
 def _enjoy(prog: str, argv: list[str]) -> None:
     from rl_zoo3.enjoy import enjoy
 
-    with _load_safely(prog, argv) as argv, _zoo_argv(prog, argv), _shrink_replay_buffer(argv):
+    with checked_loading(_peek_args(argv).algo, argv) as argv, _zoo_argv(prog, argv):
         enjoy()
 
 
 def _record_video(prog: str, argv: list[str]) -> None:
     # rl_zoo3.record_video is a script (all its code is under `if __name__ == "__main__"`)
-    with _load_safely(prog, argv) as argv, _zoo_argv(prog, argv), _shrink_replay_buffer(argv):
+    with checked_loading(_peek_args(argv).algo, argv) as argv, _zoo_argv(prog, argv):
         runpy.run_module("rl_zoo3.record_video", run_name="__main__", alter_sys=False)
 
 
@@ -303,12 +249,15 @@ def _collect(prog: str, argv: list[str]) -> None:
     if args.model is not None:
         if args.algo not in ALGOS:
             parser.error(f"--model needs --algo, one of: {', '.join(sorted(ALGOS))} (got {args.algo!r})")
+        path = model_file(args.model, "--model")
+        check_saved_by(path, args.algo, ALGOS[args.algo])
         small_buffer: dict[str, Any] = {"buffer_size": 1} if args.algo in OFF_POLICY else {}
         try:
             load = ALGOS[args.algo].load if args.trust_pickle else partial(safe_load, algo=ALGOS[args.algo])
-            model = load(args.model, device=args.device, **small_buffer)
+            model = load(path, device=args.device, **small_buffer)
         except UnsafeFileError as error:
             parser.error(f"{error} (--trust-pickle to un-pickle it)")
+    check_dataset_id(args.dataset_id)
     dataset = collect_dataset(args.env, args.dataset_id, args.n_steps, model=model, epsilon=args.epsilon, seed=args.seed)
     print(f"Recorded {dataset.total_steps} steps in {dataset.total_episodes} episodes as Minari dataset {args.dataset_id!r}")
 
@@ -367,7 +316,8 @@ def _top_parser(prog: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=prog,
         description="rl-zoo3's launcher with the sb3-course algorithms registered "
-        f"(ours: {', '.join(OUR_ALGOS)}). Each command takes the zoo's own arguments: see `{prog} COMMAND --help`.",
+        f"(ours: {', '.join(OUR_ALGOS)}). Each command takes the zoo's own arguments: see `{prog} COMMAND --help`.\n"
+        f"A user error prints one line and exits with status 2: add {TRACEBACK_OPTION} anywhere to see its traceback.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     subparsers = parser.add_subparsers(title="commands", metavar="COMMAND")
@@ -383,7 +333,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     :param argv: command line arguments without the program name (default: ``sys.argv[1:]``)
     """
     prog = "sb3-course"
-    args = list(sys.argv[1:] if argv is None else argv)
+    # a user error: one line on stderr, exit status 2 (see sb3_course.cli_errors); --traceback shows its traceback
+    show_traceback, args = pop_traceback(sys.argv[1:] if argv is None else argv)
     parser = _top_parser(prog)
     if not args or args[0] in ("-h", "--help"):
         parser.print_help()
@@ -392,8 +343,10 @@ def main(argv: Sequence[str] | None = None) -> None:
         return
     # Also accept the zoo's spellings (plot_train, all_plots, ...)
     name = args[0].replace("_", "-")
-    if name not in COMMANDS:
-        parser.error(f"unknown command {args[0]!r}, choose from: {', '.join(COMMANDS)}")
-    _use_headless_matplotlib()
-    register_with_zoo()
-    COMMANDS[name].run(f"{prog} {name}", args[1:])
+    with one_line_usage_errors():
+        if name not in COMMANDS:
+            parser.error(f"unknown command {args[0]!r}, choose from: {', '.join(COMMANDS)}")
+        _use_headless_matplotlib()
+        register_with_zoo()
+        with reported_errors(f"{prog} {name}", show_traceback), checked_hyperparameters():
+            COMMANDS[name].run(f"{prog} {name}", args[1:])

@@ -14,6 +14,7 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_course.common.checks import is_integer
+from sb3_course.common.spaces import UnsupportedSpaceError
 
 __all__ = ["DiscretizeAction", "OneHotObservation"]
 
@@ -36,7 +37,9 @@ class OneHotObservation(gym.ObservationWrapper[np.ndarray, Any, Any], gym.utils.
     def __init__(self, env: gym.Env):
         space = env.observation_space
         if not isinstance(space, spaces.Discrete):
-            raise ValueError(f"OneHotObservation needs a Discrete observation space, got {space} (env {_env_name(env)})")
+            raise UnsupportedSpaceError(
+                f"OneHotObservation needs a Discrete observation space, got {space} (env {_env_name(env)})"
+            )
         gym.utils.RecordConstructorArgs.__init__(self)
         gym.ObservationWrapper.__init__(self, env)
         self._start = int(space.start)
@@ -74,7 +77,7 @@ class DiscretizeAction(gym.ActionWrapper[Any, Any, np.ndarray], gym.utils.Record
     ):
         box = env.action_space
         if not isinstance(box, spaces.Box):
-            raise ValueError(f"DiscretizeAction needs a Box action space, got {box} (env {_env_name(env)})")
+            raise UnsupportedSpaceError(f"DiscretizeAction needs a Box action space, got {box} (env {_env_name(env)})")
         if n_bins is not None and actions is not None:
             raise ValueError(f"Give either n_bins or actions to DiscretizeAction, not both (n_bins={n_bins!r})")
         points = self._grid(box, 5 if n_bins is None else n_bins) if actions is None else self._check_actions(box, actions)
@@ -92,9 +95,11 @@ class DiscretizeAction(gym.ActionWrapper[Any, Any, np.ndarray], gym.utils.Record
     def _grid(box: spaces.Box, n_bins: int | Sequence[int]) -> np.ndarray:
         low, high = box.low.flatten().astype(np.float64), box.high.flatten().astype(np.float64)
         if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
-            raise ValueError(f"DiscretizeAction's grid needs finite bounds, got {box}: give the points in actions instead")
+            raise UnsupportedSpaceError(f"DiscretizeAction's grid needs finite bounds, got {box}: give the points in actions")
         if not np.issubdtype(box.dtype, np.floating):
-            raise ValueError(f"DiscretizeAction's grid needs a floating-point Box, got {box}: give the points in actions")
+            raise UnsupportedSpaceError(
+                f"DiscretizeAction's grid needs a floating-point Box, got {box}: give the points in actions"
+            )
         n_dims = low.size
         per_dim: list[Any]
         if is_integer(n_bins):

@@ -225,7 +225,7 @@ def test_solved_as_callback_after_eval_of_eval_callback() -> None:
 
 
 def test_solved_bad_arguments() -> None:
-    with pytest.raises(ValueError, match="Invalid threshold='high': expected None or a number"):
+    with pytest.raises(ValueError, match="Invalid threshold='high': expected None or a finite number"):
         SolvedCallback(threshold="high")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="Invalid eval_freq=0: expected an integer >= 1"):
         SolvedCallback(eval_freq=0)

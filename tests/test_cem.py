@@ -5,9 +5,11 @@ The cross-entropy method of FQI's continuous actions (``sb3_course.common.cem.ce
 
 import inspect
 
+import numpy as np
 import pytest
 import torch as th
 
+from sb3_course import FQI
 from sb3_course.common.cem import cem_maximize
 from sb3_course.fqi.policies import CEMQPolicy
 
@@ -150,3 +152,26 @@ def test_single_elite_and_generator():
     assert th.isfinite(results[0][1]).all()
     other = cem_maximize(Quadratic(centres), N_STATES, 2, CPU, 3, 8, 0.01, generator=th.Generator().manual_seed(7))
     assert not th.equal(other[0], results[0][0])
+
+
+# ---- FQI's Box actions: predict(deterministic=True) is deterministic ------------------------------------------------
+
+
+def test_deterministic_predict_is_deterministic_and_draws_nothing_global():
+    """
+    The deterministic search has a generator of its own, seeded afresh at each call: the same observations give the
+    same actions, and the global torch generator (of exploration and the targets) is left where it was.
+    """
+    model = FQI("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[16], cem_population=16), device="cpu", seed=0)
+    model.exploration_rate = 0.0
+    obs = np.stack([model.observation_space.sample() for _ in range(8)])
+    state = th.get_rng_state()
+    first, _ = model.predict(obs, deterministic=True)
+    assert th.equal(th.get_rng_state(), state), "a deterministic predict drew from the global generator"
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], first)
+    # the exploring path and the targets still search with the global generator (seeded runs are unchanged)
+    model.predict(obs, deterministic=False)
+    assert not th.equal(th.get_rng_state(), state)
+    state = th.get_rng_state()
+    model.policy.max_q(model.policy.obs_to_tensor(obs)[0], double_q=False)
+    assert not th.equal(th.get_rng_state(), state)

@@ -333,3 +333,23 @@ def test_usage_errors(args: list[str], message: str, tmp_path: Path, capsys: pyt
         main(PROG, [*args, "--out", str(tmp_path)])
     assert message in capsys.readouterr().err
     assert not (tmp_path / "runs").exists()
+
+
+def test_step_progress(tmp_path: Path) -> None:
+    """The steps bar sums the finished episodes' lengths of the runs' monitor files, and a finished run's budget."""
+    from sb3_course.compare.progress import StepProgress, steps_done
+
+    specs = [RunSpec("reinforce", "CartPole-v1", seed, 100, 50, 1) for seed in (0, 1)]
+    folders = [spec.folder(tmp_path) for spec in specs]
+    monitor = folders[0] / "reinforce" / "CartPole-v1_1" / "0.monitor.csv"
+    monitor.parent.mkdir(parents=True)
+    # a row being written (no newline yet) is not counted
+    monitor.write_text('#{"t_start": 0}\nr,l,t\n12.0,12,0.1\n-3.5,30,0.2\n9.0,9')
+    assert steps_done(folders[0]) == 42
+    assert steps_done(folders[1]) == 0  # not started: no folder
+    with StepProgress(list(zip(specs, folders, strict=True))) as progress:
+        assert progress.bar.total == 200
+        progress.finished(specs[1], {"n_timesteps": 100})
+        assert progress.bar.n == 142
+        progress.finished(specs[0], {"error": "crashed"})  # counted with the steps it trained
+        assert progress.bar.n == 142

@@ -116,7 +116,7 @@ TABULAR_INVALID = [
     ("exploration_fraction", -0.1, r"a float in \[0, 1\]"),
     ("exploration_initial_eps", 2.0, r"a probability in \[0, 1\]"),
     ("exploration_final_eps", -0.5, r"a probability in \[0, 1\]"),
-    ("learning_rate", 0.0, "a float > 0 or a schedule"),
+    ("learning_rate", 0.0, "a finite float > 0 or a schedule"),
 ]
 # (algorithm, env, keyword arguments, the bad value's name, its value, what is accepted)
 INVALID_CASES: list[tuple[type[BaseAlgorithm], str, dict[str, Any], str, Any, str]] = [

@@ -237,6 +237,8 @@ def test_unsupported_space(kind, algo, make_env):
     env = make_env()
     with pytest.raises(ValueError, match=f"{kind} space") as excinfo:
         make_model(algo, env)
+    # catchable the SB3 way too (SB3 asserts its supported_action_spaces)
+    assert isinstance(excinfo.value, AssertionError)
     space = env.action_space if kind == "action" else env.observation_space
     prefix = f"{algo.__name__} does not support the {kind} space {space}; supported {kind} spaces: "
     supported = SUPPORTED_ACTIONS if kind == "action" else SUPPORTED_OBSERVATIONS

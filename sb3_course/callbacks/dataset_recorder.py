@@ -1,7 +1,11 @@
 """Every transition an algorithm collects, written to a local Minari dataset."""
 
 import os
+import shutil
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -11,9 +15,10 @@ from gymnasium.envs.registration import EnvSpec
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnvWrapper, VecFrameStack, VecNormalize, VecTransposeImage
 
-from sb3_course.common.checks import require, require_positive_int
+from sb3_course.common.checks import require, require_bool, require_dataset_id, require_int
 from sb3_course.common.episodes import Episode, EpisodeBuffer
 from sb3_course.common.eval_env import first_env_spec, rebuildable_spec
+from sb3_course.common.interrupt import critical_section, defer_sigint
 from sb3_course.common.obs import Observation, add_batch_dim, copy_obs, join
 
 __all__ = ["DatasetRecorderCallback"]
@@ -42,6 +47,20 @@ def _minari_buffer(episode: Episode, observation_space: spaces.Space, action_spa
     )
 
 
+@contextmanager
+def _datasets_root(root: Path) -> Iterator[None]:
+    """Point Minari's ``MINARI_DATASETS_PATH`` at ``root`` for the block (Minari finds its folders only there)."""
+    saved = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(root)
+    try:
+        yield
+    finally:
+        if saved is None:
+            del os.environ["MINARI_DATASETS_PATH"]
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = saved
+
+
 class DatasetRecorderCallback(BaseCallback):
     """
     Record every transition the algorithm collects, in every env of its ``VecEnv``, into a local Minari dataset
@@ -55,6 +74,13 @@ class DatasetRecorderCallback(BaseCallback):
     ``VecNormalize`` the original observations and rewards. Finished episodes are written every ``flush_every``
     transitions; at the end of each ``learn()`` call everything is written, the running episodes as truncated. See
     docs/algorithms/callbacks.md for what exactly is written.
+
+    Nothing is lost on Ctrl-C: :meth:`close` writes everything recorded up to the last finished step, and our
+    algorithms' ``learn()`` and ``sb3-course train`` call it when training is interrupted (wherever the callback is
+    in the list). Each write is atomic: the dataset is created in a hidden folder then renamed into place, and each
+    later write goes to a copy of its files, renamed over them (the episode count last), so the dataset on disk is
+    always a complete one; a SIGINT waits for the end of the write (and of the env step being recorded). The copy
+    costs one read of the dataset per write: raise ``flush_every`` for very large (image) datasets.
 
     A ``dataset_id`` that already exists is refused when training starts, unless this same callback created it: a
     second ``learn()`` call with the same callback appends to the dataset.
@@ -82,23 +108,20 @@ class DatasetRecorderCallback(BaseCallback):
         jpeg_encoding: bool = False,
         verbose: int = 0,
     ):
-        from minari.dataset.minari_dataset import parse_dataset_id
-
         super().__init__(verbose=verbose)
         self.dataset_id = dataset_id
         self.flush_every = flush_every
-        require(self, isinstance(dataset_id, str), "dataset_id", "a string '(namespace/)name-vN'")
-        try:
-            parse_dataset_id(dataset_id)
-        except ValueError as error:
-            raise ValueError(
-                f"Invalid dataset_id={dataset_id!r}: expected '(namespace/)name-vN', e.g. 'cartpole/ppo-v0'"
-            ) from error
-        require_positive_int(self, "flush_every")
         self.algorithm_name = algorithm_name
         self.metadata = dict(author=author, author_email=author_email, code_permalink=code_permalink)
         self.description = description
         self.jpeg_encoding = jpeg_encoding
+        require_dataset_id(self, "dataset_id")
+        require_int(self, "flush_every", 1)
+        require_bool(self, "jpeg_encoding")
+        require_int(self, "verbose", 0)
+        texts = dict(algorithm_name=algorithm_name, description=description, **self.metadata)
+        for name, text in texts.items():
+            require(texts, text is None or isinstance(text, str), name, "None or a string")
         self.dataset: Any = None
         self.n_flushes = 0
         self.n_episodes_written = 0
@@ -134,6 +157,7 @@ class DatasetRecorderCallback(BaseCallback):
             env = env.venv
 
     def _on_training_start(self) -> None:
+        defer_sigint()  # a Ctrl-C waits for the end of the step being recorded and of a write
         last_obs = self.model._last_obs if self._normalize is None else self._normalize.get_original_obs()
         if last_obs is None:
             raise ValueError(f"DatasetRecorderCallback: {type(self.model).__name__} has no last observation")
@@ -168,9 +192,11 @@ class DatasetRecorderCallback(BaseCallback):
             new_obs, rewards = self._normalize.get_original_obs(), self._normalize.get_original_reward()
         # copied: they are kept until the episodes end, and vec envs or loops may reuse their arrays
         actions, rewards = np.array(self._env_actions()), np.array(rewards)
-        self._episodes.add(self._last_obs, actions, rewards, self.locals["dones"], self.locals["infos"])
-        self._last_obs = copy_obs(new_obs)
-        self._keep_finished(ended_in_env=True)
+        # the step and the observation it ends in are recorded together, or not at all
+        with critical_section:
+            self._episodes.add(self._last_obs, actions, rewards, self.locals["dones"], self.locals["infos"])
+            self._last_obs = copy_obs(new_obs)
+            self._keep_finished(ended_in_env=True)
         if self._n_finished_steps >= self.flush_every:
             self.flush()
         return True
@@ -190,26 +216,56 @@ class DatasetRecorderCallback(BaseCallback):
             self._n_finished_steps += len(episode)
 
     def _on_training_end(self) -> None:
-        # the end of training cuts the running episodes: written as truncated (idempotent: the zoo calls it again)
-        if self._episodes is not None:
-            assert self._last_obs is not None
-            self._episodes.cut(self._last_obs)
-            self._keep_finished(ended_in_env=False)
-            self._episodes = None
-        self.flush()
+        self.close()
+
+    def close(self) -> None:
+        """
+        Write everything recorded so far, the running episodes cut at the last finished step (as truncated): what
+        the end of ``learn()`` does, and what an interrupted one does (see :mod:`sb3_course.common.interrupt`).
+        Idempotent (the zoo calls it again); a later ``learn()`` with this callback records on into the same dataset.
+        """
+        with critical_section:
+            if self._episodes is not None:
+                assert self._last_obs is not None
+                self._episodes.cut(self._last_obs)
+                self._keep_finished(ended_in_env=False)
+                self._episodes = None
+            self.flush()
 
     def flush(self) -> None:
-        """Write the finished episodes buffered so far (creating the dataset at the first write)."""
+        """Write the finished episodes buffered so far (creating the dataset at the first write), atomically."""
         if not self._finished:
             return
-        import minari
+        with critical_section:
+            buffers, self._finished = self._finished, []
+            try:
+                self.dataset = self._create(buffers) if self.dataset is None else self._append(buffers)
+            except BaseException:
+                self._finished = buffers + self._finished  # not written: kept for the next write
+                raise
+            n_steps = int(sum(len(buffer) for buffer in buffers))
+            self.n_flushes += 1
+            self.n_episodes_written += len(buffers)
+            self.n_steps_written += n_steps
+            self._n_finished_steps = 0
+        if self.verbose >= 1:
+            print(f"Wrote {len(buffers)} episodes ({n_steps} steps) to the Minari dataset {self.dataset_id!r}")
 
-        buffers, self._finished = self._finished, []
-        if self.dataset is None:
-            with warnings.catch_warnings():
+    def _create(self, buffers: list[Any]) -> Any:
+        """Create the dataset in a hidden folder of the datasets root (Minari lists none), then rename it into place."""
+        import minari
+        from minari.dataset.minari_dataset import parse_dataset_id
+        from minari.namespace import create_namespace, list_local_namespaces
+        from minari.storage.datasets_root_dir import get_dataset_path
+
+        root, final = get_dataset_path(), get_dataset_path(self.dataset_id)
+        staging = root / f".{self.dataset_id.replace('/', '--')}.creating"
+        shutil.rmtree(staging, ignore_errors=True)  # left by a killed run
+        try:
+            with _datasets_root(staging), warnings.catch_warnings():
                 # Minari asks for metadata we may not have (author, code_permalink, ...)
                 warnings.filterwarnings("ignore", message=r".*(is set to None|env_spec is None)", category=UserWarning)
-                self.dataset = minari.create_dataset_from_buffers(
+                minari.create_dataset_from_buffers(
                     dataset_id=self.dataset_id,
                     buffer=buffers,
                     env=self._dataset_env_spec(),
@@ -220,15 +276,33 @@ class DatasetRecorderCallback(BaseCallback):
                     jpeg_encoding=self.jpeg_encoding,
                     **self.metadata,  # type: ignore[arg-type]
                 )
-        else:
-            self.dataset.update_dataset_from_buffer(buffers)
-        n_steps = int(sum(len(buffer) for buffer in buffers))
-        self.n_flushes += 1
-        self.n_episodes_written += len(buffers)
-        self.n_steps_written += n_steps
-        self._n_finished_steps = 0
-        if self.verbose >= 1:
-            print(f"Wrote {len(buffers)} episodes ({n_steps} steps) to the Minari dataset {self.dataset_id!r}")
+            namespace = parse_dataset_id(self.dataset_id)[0]
+            if namespace is not None and namespace not in list_local_namespaces():
+                create_namespace(namespace)
+            os.rename(staging / self.dataset_id, final)  # a folder to a new name: atomic
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)
+        return minari.MinariDataset(final / "data")
+
+    def _append(self, buffers: list[Any]) -> Any:
+        """
+        Append to a copy of the dataset's files, then rename the copies over them: the data file first, the metadata
+        (which says how many episodes the data file holds) last, so the folder always reads as a complete dataset.
+        """
+        import minari
+        from minari.dataset.minari_storage import METADATA_FILE_NAME, MinariStorage
+
+        data = Path(self.dataset.storage.data_path)
+        staging = data.with_name(".data.appending")  # hidden, beside data/
+        shutil.rmtree(staging, ignore_errors=True)  # left by a killed run
+        try:
+            shutil.copytree(data, staging)
+            MinariStorage.read(staging).update_episodes(buffers)
+            for name in sorted(os.listdir(staging), key=lambda name: name == METADATA_FILE_NAME):
+                os.replace(staging / name, data / name)
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)
+        return minari.MinariDataset(data)
 
     def _dataset_env_spec(self) -> EnvSpec | None:
         """The training env's spec, with its recorded wrappers, for the metadata (None when it cannot be re-made)."""

@@ -3,14 +3,12 @@ The callbacks that evaluate the model on an eval env every ``eval_freq`` calls: 
 :class:`EvaluationCallback`, and :class:`SolvedCallback` (see docs/algorithms/callbacks.md).
 """
 
-import numbers
-
 import gymnasium as gym
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, unwrap_vec_normalize
 
-from sb3_course.common.checks import require, require_positive_int
+from sb3_course.common.checks import require_bool, require_float, require_int
 from sb3_course.common.eval_env import first_env_spec, make_eval_env_like, sync_normalization
 
 __all__ = ["EvaluationCallback", "SolvedCallback"]
@@ -45,7 +43,9 @@ class EvaluationCallback(BaseCallback):
         self.n_eval_episodes = n_eval_episodes
         self.deterministic = deterministic
         for name in ("eval_freq", "n_eval_episodes"):
-            require_positive_int(self, name)
+            require_int(self, name, 1)
+        require_bool(self, "deterministic")
+        require_int(self, "verbose", 0)
         if eval_env is not None and not isinstance(eval_env, (gym.Env, VecEnv)):
             raise ValueError(f"Invalid eval_env={eval_env!r}: expected a gym.Env, a VecEnv or None")
         if isinstance(eval_env, gym.Env):
@@ -120,8 +120,9 @@ class SolvedCallback(EvaluationCallback):
     ):
         super().__init__(eval_freq, n_eval_episodes, eval_env, deterministic, verbose)
         self.threshold = threshold
-        require(self, threshold is None or isinstance(threshold, numbers.Real), "threshold", "None or a number")
         self.stop_training = stop_training
+        require_float(self, "threshold", allow_none=True, noun="number")
+        require_bool(self, "stop_training")
         self.solved_at: int | None = None
         self.last_mean_reward: float | None = None
         # the threshold in use: ``threshold``, or the env spec's once training starts

@@ -7,7 +7,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
 from sb3_course.callbacks.evaluation import EvaluationCallback
-from sb3_course.common.checks import require
+from sb3_course.common.checks import require_bool, require_float
 from sb3_course.common.episodes import EpisodeBuffer
 from sb3_course.common.obs import add_batch_dim
 from sb3_course.common.returns import discount_cumsum
@@ -61,7 +61,8 @@ class QValueBiasCallback(EvaluationCallback):
         super().__init__(eval_freq, n_eval_episodes, eval_env, deterministic, verbose)
         self.gamma = gamma
         self.bootstrap_truncated = bootstrap_truncated
-        require(self, gamma is None or 0.0 <= gamma <= 1.0, "gamma", "None or a float in [0, 1]")
+        require_float(self, "gamma", 0.0, 1.0, allow_none=True)
+        require_bool(self, "bootstrap_truncated")
         self.last_q_bias_mean: float | None = None
         self.last_q_bias_std: float | None = None
         self.last_q_mean: float | None = None

@@ -4,6 +4,17 @@ from collections.abc import Callable
 
 import torch as th
 
+#: the seed of the deterministic search (``predict(deterministic=True)`` of FQI's Box actions)
+DETERMINISTIC_SEED = 0
+
+
+def seeded_generator(device: th.device, seed: int = DETERMINISTIC_SEED) -> th.Generator:
+    """
+    :return: a new generator on ``device`` seeded with ``seed``: a search with it is a function of its inputs alone
+        (the same states give the same actions) and draws nothing from the global generator
+    """
+    return th.Generator(device=device).manual_seed(seed)
+
 
 def cem_maximize(
     q_function: Callable[[th.Tensor, th.Tensor], th.Tensor],
@@ -32,7 +43,7 @@ def cem_maximize(
     :param population: actions sampled per state and iteration
     :param elite_frac: fraction of the population kept as elites (at least one)
     :param initial_std: standard deviation of the first sampling distribution, centred at 0
-    :param generator: optional torch random generator
+    :param generator: torch random generator of the samples (None: the global one)
     :return: the best action found for every state (batch_size, action_dim) and its Q-value (batch_size,)
     """
     n_elites = max(1, round(elite_frac * population))

@@ -74,6 +74,17 @@ class EpisodeBuffer:
         """Number of stored steps of episodes that are still running."""
         return int(np.sum(self._offset + len(self._rewards) - self._first_step))
 
+    @property
+    def n_stored_steps(self) -> int:
+        """Number of steps stored (each one of every env): at least the length of any running episode."""
+        return len(self._rewards)
+
+    def longest_running(self) -> tuple[int, int]:
+        """:return: the env whose running episode has the most steps, and that number of steps"""
+        lengths = self._offset + len(self._rewards) - self._first_step
+        env_idx = int(lengths.argmax())
+        return env_idx, int(lengths[env_idx])
+
     def reset(self) -> int:
         """
         Forget everything (the envs were reset, so running episodes cannot be continued).

@@ -1,6 +1,7 @@
 """
-The dataset ``{(s_i, a_i, r_i, s'_i)}`` of the fitted methods (FQI, FQE): the replay buffer as flat arrays, and the
-sampler that draws the regressions' minibatches from it (see docs/algorithms/fqi.md).
+The dataset ``{(s_i, a_i, r_i, s'_i)}`` of the fitted methods (FQI, FQE): the replay buffer as flat arrays, the
+sampler that draws the regressions' minibatches from it (see docs/algorithms/fqi.md), and the checks that stop a fit
+at the first NaN / inf of its data, targets or loss (:mod:`sb3_course.common.finite`).
 """
 
 from collections.abc import Callable, Iterator
@@ -11,6 +12,7 @@ import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.vec_env import VecNormalize
 
+from sb3_course.common import finite
 from sb3_course.common.obs import Observation, map_obs, row_bytes, take
 
 # minibatches are gathered in blocks of about this many bytes of observations
@@ -53,6 +55,46 @@ class Transitions:
             # truncation is not termination: dones * (1 - timeouts) (SB3 #284)
             terminated=flat(buffer.dones) * (1.0 - flat(buffer.timeouts)),
         )
+
+    def check_finite(self) -> None:
+        """:raises NonFiniteError: at the first NaN / inf of the dataset, naming the index of its transition"""
+        hint = "clean the dataset (e.g. drop those transitions) before fitting on it"
+        for name in ("observations", "actions", "rewards", "next_observations"):
+            what = name.removesuffix("s").replace("_", " ")
+            finite.check_observation(getattr(self, name), what, "loading", finite.transition, hint)
+
+
+def check_last_added(buffer: ReplayBuffer, num_timesteps: int) -> None:
+    """
+    :param buffer: a replay buffer the transitions of a ``VecEnv`` step were just added to (one per env)
+    :param num_timesteps: the model's ``num_timesteps``, this step counted
+    :raises NonFiniteError: at the first NaN / inf of their observations, next observations (the final ones where
+        an episode ended) and rewards, before anything is fitted on them
+    """
+    row = (buffer.pos - 1) % buffer.buffer_size
+    when = f"num_timesteps={num_timesteps}"
+    finite.check_observation(map_obs(lambda array: array[row], buffer.observations), "observation", when)
+    finite.check_observation(map_obs(lambda array: array[row], buffer.next_observations), "next observation", when)
+    finite.check_array(buffer.rewards[row], "reward", when)
+
+
+def check_targets(targets: th.Tensor, when: str) -> float:
+    """
+    :param targets: the frozen targets of the whole dataset
+    :param when: which iteration
+    :return: their mean (for the logs): finite if and only if every target is (or their sum overflows)
+    :raises NonFiniteError: at the first NaN / inf target, naming its transition
+    """
+    mean = targets.mean().item()
+    if not np.isfinite(mean):
+        hint = "the Q-network diverged (a lower learning_rate or smaller rewards may help)"
+        finite.check_tensor(targets, "target", when, finite.transition, hint)
+    return mean
+
+
+def check_loss(loss: float, when: str) -> None:
+    """:raises NonFiniteError: if the regression's ``loss`` (already on the CPU) is NaN or inf"""
+    finite.check_value(loss, "loss", when, "the regression diverged (a lower learning_rate may help)")
 
 
 def sample_minibatches(

@@ -20,6 +20,7 @@ from typing import Any
 from sb3_course.compare import runs as run_lib
 from sb3_course.compare import stats
 from sb3_course.compare.executors import Executor, LocalExecutor, RayExecutor
+from sb3_course.compare.progress import StepProgress
 from sb3_course.compare.random_scores import random_scores
 from sb3_course.compare.report import check, check_markdown, write_report
 from sb3_course.compare.summary import summarize
@@ -150,8 +151,12 @@ def train_all(
     if done:
         print(f"Reusing {len(done)} finished runs in {out / 'runs'}")
     failures = []
-    with tqdm(total=len(pending), desc="runs", unit="run", disable=not pending) as progress:
+    # per-run steps only where the runs' folders are here (Ray runs train in folders on the workers)
+    steps = contextlib.nullcontext() if ships_results else StepProgress(pending)
+    with tqdm(total=len(pending), desc="runs", unit="run", disable=not pending) as progress, steps as step_progress:
         for spec, result in executor.run(pending):
+            if step_progress is not None:
+                step_progress.finished(spec, result)
             folder = spec.folder(out)
             if ships_results:
                 folder.mkdir(parents=True, exist_ok=True)

@@ -15,10 +15,13 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 
+from sb3_course.common import finite
+from sb3_course.common.checks import require, require_train_freq
 from sb3_course.common.exploration import epsilon_greedy
 from sb3_course.common.models import load_collection_model, split_model_spec
 from sb3_course.common.obs import Observation, first_array
-from sb3_course.offline.datasets import load_dataset
+from sb3_course.common.transitions import Transitions
+from sb3_course.offline.datasets import check_dataset, load_dataset
 
 COLLECTION_POLICIES = ("epsilon_greedy", "random")
 # what a saved FQI names on disk (a dataset path or Minari id, a collection model's zip): a zip from a stranger could
@@ -30,6 +33,22 @@ def is_collection_policy(policy: Any) -> bool:
     """Whether ``policy`` is one of ``COLLECTION_POLICIES``, a SB3 model, or the path of a saved one."""
     saved = isinstance(policy, (str, Path)) and split_model_spec(policy)[1].is_file()
     return policy in COLLECTION_POLICIES or isinstance(policy, BaseAlgorithm) or saved
+
+
+def check_arguments(model: Any) -> None:
+    """
+    :raises ValueError: for a bad ``train_freq``, ``collection_policy``, ``action_noise``, ``dataset`` or
+        ``replay_buffer_class`` of FQI ``model``
+    """
+    require_train_freq(model, "train_freq")
+    accepted = f"one of {COLLECTION_POLICIES}, a SB3 model, or the path of a saved one ('ALGO:PATH' or 'PATH')"
+    require(model, is_collection_policy(model.collection_policy), "collection_policy", accepted)
+    noise = model.action_noise
+    require(model, noise is None or isinstance(noise, ActionNoise), "action_noise", "None or a SB3 ActionNoise")
+    check_dataset(model.dataset, allow_none=True)
+    buffer_class = model.replay_buffer_class
+    valid_class = buffer_class is None or (isinstance(buffer_class, type) and issubclass(buffer_class, ReplayBuffer))
+    require(model, valid_class, "replay_buffer_class", "None or a subclass of SB3's ReplayBuffer")
 
 
 def load_collector(spec: str | Path, device: th.device | str) -> BaseAlgorithm:
@@ -61,6 +80,8 @@ def collection_actions(
     model: Any, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
 ) -> tuple[np.ndarray, np.ndarray]:
     """FQI's ``_sample_action``: the actions to step the envs with, and to store (``Box``: scaled to [-1, 1])."""
+    if model.num_timesteps == model._num_timesteps_at_start:  # the first step of learn(): the env was just reset
+        finite.check_observation(model._last_obs, "reset observation", f"num_timesteps={model.num_timesteps}")
     if model.collection_policy == "random" or model.num_timesteps < learning_starts:
         action = np.array([model.action_space.sample() for _ in range(n_envs)])
     else:
@@ -81,7 +102,9 @@ def files_named_in_zip(model: Any, given: Mapping[str, Any]) -> set[str]:
 def load_offline_dataset(model: Any) -> ReplayBuffer:
     """:return: the offline dataset of FQI ``model``, read (unless only the zip it was loaded from names it)"""
     require_given(model, "dataset")
-    return load_dataset(model.dataset, model.observation_space, model.action_space, model.device, model.allow_pickle)
+    buffer = load_dataset(model.dataset, model.observation_space, model.action_space, model.device, model.allow_pickle)
+    Transitions.from_replay_buffer(buffer).check_finite()  # a NaN / inf in the dataset stops training before any fit
+    return buffer
 
 
 def require_given(model: Any, name: str) -> None:
@@ -119,7 +142,12 @@ def noisy_epsilon_greedy(
     noise = action_noise() if action_noise is not None else None  # drawn every step: OU noise is a process
     if explore.all():  # no greedy action is needed
         return np.array([policy.action_space.sample() for _ in range(n_envs)])
-    actions, _ = actor.predict(observation, deterministic=True)
+    if actor.policy is policy:
+        # FQI's own greedy action: its CEM search draws from the global generator, as the targets' does
+        # (predict(deterministic=True) would search with the same fixed seed at every step)
+        actions, _ = policy.predict(observation, deterministic=False)
+    else:
+        actions, _ = actor.predict(observation, deterministic=True)
     if noise is not None:
         actions = policy.unscale_action(np.clip(policy.scale_action(actions) + noise, -1.0, 1.0))
     return epsilon_greedy(actions, explore, lambda n: np.array([policy.action_space.sample() for _ in range(n)]))

@@ -1,6 +1,5 @@
 """Fitted Q-Iteration, online and fully offline, with CEM for continuous actions (see docs/algorithms/fqi.md)."""
 
-from functools import partial
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
@@ -18,11 +17,14 @@ from stable_baselines3.common.utils import LinearSchedule, obs_as_tensor
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 from torch.nn import functional as F
 
-from sb3_course.common.checks import require, require_positive_int
+from sb3_course.common.checks import check_base_arguments, require_bool, require_choice, require_float, require_int, require_lr
+from sb3_course.common.interrupt import closes_callbacks_on_error
 from sb3_course.common.obs import Observation, first_array, take
+from sb3_course.common.random_state import SavesRandomState
 from sb3_course.common.spaces import check_spaces
-from sb3_course.common.transitions import Transitions, sample_minibatches
+from sb3_course.common.transitions import Transitions, check_last_added, check_loss, check_targets, sample_minibatches
 from sb3_course.fqi import collection
+from sb3_course.fqi.offline import learn_offline
 from sb3_course.fqi.policies import CONTINUOUS_POLICIES, CEMQPolicy, CnnPolicy, FQIPolicy, MlpPolicy, MultiInputPolicy
 
 SelfFQI = TypeVar("SelfFQI", bound="FQI")
@@ -32,7 +34,7 @@ SUPPORTED_ACTION_SPACES = (spaces.Discrete, spaces.Box)
 SUPPORTED_OBSERVATION_SPACES = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary, spaces.Dict)
 
 
-class FQI(OffPolicyAlgorithm):
+class FQI(SavesRandomState, OffPolicyAlgorithm):
     """
     Fitted Q-Iteration (FQI), the "full fitted Q-iteration algorithm" of the lectures with neural regressors: after
     each round of ``train_freq`` (N) new transitions, ``n_iterations`` (K) times, the targets
@@ -125,6 +127,7 @@ class FQI(OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
+        check_base_arguments(verbose, stats_window_size, policy_kwargs, seed, tensorboard_log)
         super().__init__(
             policy,
             env,
@@ -174,18 +177,17 @@ class FQI(OffPolicyAlgorithm):
                 self.replay_buffer = collection.load_offline_dataset(self)
 
     def _check_hyperparameters(self) -> None:
-        check = partial(require, self)
-        for name in ("n_iterations", "gradient_steps", "batch_size"):
-            require_positive_int(self, name)
-        check(self.loss in LOSSES, "loss", f"one of {LOSSES}")
-        check(0.0 <= self.gamma <= 1.0, "gamma", "a float in [0, 1]")
-        check(self.max_grad_norm > 0, "max_grad_norm", "a float > 0")
-        check(self.target_batch_size >= 1, "target_batch_size", "an integer >= 1")
-        for name in ("exploration_fraction", "exploration_initial_eps", "exploration_final_eps"):
-            check(0.0 <= getattr(self, name) <= 1.0, name, "a float in [0, 1]")
-        accepted = f"one of {collection.COLLECTION_POLICIES}, a SB3 model, or the path of a saved one ('ALGO:PATH' or 'PATH')"
-        check(collection.is_collection_policy(self.collection_policy), "collection_policy", accepted)
-        check(callable(self.learning_rate) or self.learning_rate > 0, "learning_rate", "a float > 0 or a schedule")
+        for name in ("n_iterations", "gradient_steps", "batch_size", "buffer_size", "target_batch_size"):
+            require_int(self, name, 1)
+        require_int(self, "learning_starts", 0)
+        require_choice(self, "loss", LOSSES)
+        for name in ("gamma", "exploration_fraction", "exploration_initial_eps", "exploration_final_eps"):
+            require_float(self, name, 0.0, 1.0)
+        require_float(self, "max_grad_norm", 0.0, low_open=True, allow_inf=True)
+        for name in ("double_q", "reset_each_iteration", "allow_pickle"):
+            require_bool(self, name)
+        require_lr(self, "learning_rate")
+        collection.check_arguments(self)  # train_freq, collection_policy, action_noise, dataset, replay_buffer_class
 
     def _setup_model(self) -> None:
         check_spaces(self, SUPPORTED_OBSERVATION_SPACES, SUPPORTED_ACTION_SPACES)
@@ -257,6 +259,7 @@ class FQI(OffPolicyAlgorithm):
         for _ in range(self.n_iterations if n_iterations is None else n_iterations):
             # (1) y_i = r_i + gamma (1 - terminated_i) max_a' Q_k(s'_i, a'): once for the whole dataset, then frozen
             targets = self.compute_targets(data)
+            target_mean = check_targets(targets, when := f"iteration {self._n_iterations}, num_timesteps={self.num_timesteps}")
             # (2) the previous iterate becomes the frozen one (double Q-learning evaluates with it next time)
             self.policy.q_net_target.load_state_dict(self.policy.q_net.state_dict())
             if self.reset_each_iteration:
@@ -283,10 +286,11 @@ class FQI(OffPolicyAlgorithm):
                     continue_training = callback.on_step()
                     if not continue_training:
                         break
+            check_loss(losses[-1], when)  # (a NaN loss makes every later one NaN)
             if not continue_training:
                 break  # stopped within the iteration: it does not count
             self._n_iterations += 1
-            self.logger.record("train/target_mean", targets.mean().item())
+            self.logger.record("train/target_mean", target_mean)
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/n_iterations", self._n_iterations)
         if losses:
@@ -294,6 +298,7 @@ class FQI(OffPolicyAlgorithm):
             self.logger.record("train/q_mean", float(np.mean(q_means)))
         return continue_training
 
+    @closes_callbacks_on_error
     def learn(
         self: SelfFQI,
         total_timesteps: int,
@@ -305,31 +310,11 @@ class FQI(OffPolicyAlgorithm):
     ) -> SelfFQI:
         if not self.offline:
             return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
-        if self.dataset is None:
-            raise ValueError("This offline model was trained on a ReplayBuffer object, which is not saved: "
-                             "load it with FQI.load(path, dataset=buffer) to train it again")  # fmt: skip
-        # fully offline, the env never steps; a loaded model gets its dataset back only when it trains again
-        if self.replay_buffer.size() <= 1:
-            self.replay_buffer = collection.load_offline_dataset(self)
-        # BaseAlgorithm's set-up: OffPolicyAlgorithm's would mark the dataset's last transition as done
-        total_timesteps, callback = BaseAlgorithm._setup_learn(
-            self, total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
-        )
-        callback.on_training_start(locals(), globals())
-        iteration, continue_training = 0, True
-        while continue_training and self.num_timesteps < total_timesteps:
-            self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
-            # one fitted Q-iteration of S steps (fewer at the end of the budget), the callback after each step
-            steps = min(self.gradient_steps, total_timesteps - self.num_timesteps)
-            continue_training = self.train(steps, self.batch_size, n_iterations=1, callback=callback)
-            iteration += 1
-            if log_interval is not None and iteration % log_interval == 0:
-                self.logger.record("time/iterations", iteration, exclude="tensorboard")
-                self.logger.dump(step=self.num_timesteps)
-        callback.on_training_end()
+        learn_offline(self, total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
         return self
 
     def _on_step(self) -> None:
+        check_last_added(self.replay_buffer, self.num_timesteps)  # the step just stored: NaN / inf stop training here
         self.exploration_rate = self.exploration_schedule(self._current_progress_remaining)
         self.logger.record("rollout/exploration_rate", self.exploration_rate)
 

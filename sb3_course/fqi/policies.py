@@ -18,7 +18,8 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.dqn.policies import DQNPolicy
 from torch import nn
 
-from sb3_course.common.cem import cem_maximize
+from sb3_course.common.cem import cem_maximize, seeded_generator
+from sb3_course.common.checks import require_float, require_int
 from sb3_course.common.obs import Observation
 from sb3_course.common.torch_layers import DQN2013CNN, cnn_extractor_kwargs
 from sb3_course.common.value_estimates import q_of_actions
@@ -187,16 +188,11 @@ class CEMQPolicy(BasePolicy):
             normalize_images=normalize_images,
             squash_output=True,  # actions live in [-1, 1]; predict() unscales them to the env's bounds
         )
-        for name, value, valid in [
-            ("cem_iterations", cem_iterations, cem_iterations >= 1),
-            ("cem_population", cem_population, cem_population >= 2),
-            ("cem_elite_frac", cem_elite_frac, 0.0 < cem_elite_frac <= 1.0),
-            ("cem_initial_std", cem_initial_std, cem_initial_std > 0.0),
-        ]:
-            if not valid:
-                raise ValueError(
-                    f"Invalid {name}={value!r}: expected iterations >= 1, population >= 2, 0 < frac <= 1, std > 0"
-                )
+        cem = dict(cem_iterations=cem_iterations, cem_population=cem_population)
+        require_int(cem, "cem_iterations", 1)
+        require_int(cem, "cem_population", 2)
+        require_float(dict(cem_elite_frac=cem_elite_frac), "cem_elite_frac", 0.0, 1.0, low_open=True)
+        require_float(dict(cem_initial_std=cem_initial_std), "cem_initial_std", 0.0, low_open=True)
         self.net_arch = [256, 256] if net_arch is None else net_arch
         self.activation_fn = activation_fn
         self.cem_kwargs = dict(
@@ -263,19 +259,23 @@ class CEMQPolicy(BasePolicy):
         with th.no_grad():
             return self.q_value(obs_tensor, scaled).cpu().numpy()
 
-    def cem_argmax(self, obs: PyTorchObs, q_net: ContinuousCritic) -> tuple[th.Tensor, th.Tensor]:
+    def cem_argmax(self, obs: PyTorchObs, q_net: ContinuousCritic, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor]:
         """
         :param obs: A batch of observations
         :param q_net: The critic to maximise
+        :param deterministic: Search with a generator of its own, seeded afresh at each call (the same observations
+            give the same actions; the global generator is not drawn); False: with the global generator (the
+            targets, and the collection, whose seeded runs draw from it)
         :return: CEM's ``argmax_a Q(s, a)`` (scaled actions) and ``max_a Q(s, a)`` for every observation
         """
         features = q_net.extract_features(obs, q_net.features_extractor)
         batch_size = features.shape[0]
+        generator = seeded_generator(features.device) if deterministic else None
 
         def q_function(state_index: th.Tensor, actions: th.Tensor) -> th.Tensor:
             return q_net.q_networks[0](th.cat([features[state_index], actions], dim=1)).flatten()
 
-        return cem_maximize(q_function, batch_size, self.action_dim, features.device, **self.cem_kwargs)  # type: ignore[arg-type]
+        return cem_maximize(q_function, batch_size, self.action_dim, features.device, generator=generator, **self.cem_kwargs)  # type: ignore[arg-type]
 
     def max_q(self, obs: PyTorchObs, double_q: bool) -> th.Tensor:
         """
@@ -292,7 +292,8 @@ class CEMQPolicy(BasePolicy):
         return self._predict(obs, deterministic=deterministic)
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
-        return self.cem_argmax(observation, self.q_net)[0]
+        # deterministic=True: the same observations give the same action, as for every other SB3 policy
+        return self.cem_argmax(observation, self.q_net, deterministic)[0]
 
 
 class ContinuousCnnPolicy(CEMQPolicy):

@@ -6,6 +6,8 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 
+from sb3_course.common.checks import require_dataset_id, require_float, require_int
+
 
 def collect_dataset(
     env_id: str,
@@ -34,10 +36,11 @@ def collect_dataset(
     import minari
     from minari import DataCollector
 
-    if n_steps < 1:
-        raise ValueError(f"Invalid n_steps={n_steps!r}: expected an integer >= 1")
-    if not 0.0 <= epsilon <= 1.0:
-        raise ValueError(f"Invalid epsilon={epsilon!r}: expected a float in [0, 1]")
+    arguments = dict(dataset_id=dataset_id, n_steps=n_steps, epsilon=epsilon, seed=seed)
+    require_dataset_id(arguments, "dataset_id")
+    require_int(arguments, "n_steps", 1)
+    require_float(arguments, "epsilon", 0.0, 1.0)
+    require_int(arguments, "seed", 0, 2**32 - 1)
     if dataset_id in minari.list_local_datasets():
         raise ValueError(f"A local Minari dataset {dataset_id!r} already exists: choose another id or delete it")
     env = DataCollector(gym.make(env_id, **(env_kwargs or {})))

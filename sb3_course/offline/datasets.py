@@ -2,13 +2,16 @@
 
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
+from stable_baselines3.common.preprocessing import get_action_dim, get_obs_shape
 from stable_baselines3.common.save_util import load_from_pkl
 
+from sb3_course.common.checks import DATASET_ID, is_dataset_id, require
 from sb3_course.common.safe_load import UnsafeFileError
 
 
@@ -19,6 +22,40 @@ def _check_spaces(name: str, observation_space: spaces.Space, action_space: spac
     ]:
         if expected != found:
             raise ValueError(f"The dataset {name!r} has the {kind} space {found}, but the env has {expected}")
+
+
+def _check_arrays(name: str, observation_space: spaces.Space, action_space: spaces.Space, buffer: ReplayBuffer) -> None:
+    """:raises ValueError: when an array of ``buffer`` is not of the shape its spaces give (an edited or foreign pickle)"""
+    rows = (buffer.buffer_size, buffer.n_envs)
+    obs_shapes = get_obs_shape(observation_space)
+    expected: dict[str, tuple[Any, tuple[int, ...]]] = {}
+    for field in ("observations", "next_observations"):
+        arrays = getattr(buffer, field, None)
+        if isinstance(obs_shapes, dict):
+            for key, shape in obs_shapes.items():
+                array = arrays.get(key) if isinstance(arrays, dict) else None
+                expected[f"{field}[{key!r}]"] = (array, (*rows, *shape))
+        elif not (field == "next_observations" and buffer.optimize_memory_usage):
+            expected[field] = (arrays, (*rows, *obs_shapes))
+    expected["actions"] = (getattr(buffer, "actions", None), (*rows, get_action_dim(action_space)))
+    for field in ("rewards", "dones", "timeouts"):
+        expected[field] = (getattr(buffer, field, None), rows)
+    for field, (array, shape) in expected.items():
+        if not isinstance(array, np.ndarray) or array.shape != shape:
+            found = f"of shape {array.shape}" if isinstance(array, np.ndarray) else f"a {type(array).__name__}"
+            raise ValueError(f"The dataset {name!r} does not match its spaces {observation_space}, {action_space}: "
+                             f"{field} {found}, expected an array of shape {shape}")  # fmt: skip
+    if not (isinstance(buffer.pos, (int, np.integer)) and 0 <= buffer.pos <= buffer.buffer_size):
+        raise ValueError(f"The dataset {name!r} has pos={buffer.pos!r}: expected an integer in [0, {buffer.buffer_size}]")
+
+
+def check_dataset(dataset: Any, allow_none: bool = False) -> None:
+    """:raises ValueError: unless ``dataset`` is a replay buffer, the path of a ``.pkl`` one or a Minari dataset id"""
+    valid = (dataset is None and allow_none) or isinstance(dataset, ReplayBuffer)
+    if isinstance(dataset, (str, Path)):
+        valid = str(dataset).endswith(".pkl") or is_dataset_id(str(dataset))
+    accepted = f"{'None, ' if allow_none else ''}a ReplayBuffer, the path of a saved one (.pkl) or {DATASET_ID}"
+    require(dict(dataset=dataset), valid, "dataset", accepted)
 
 
 def load_minari_episodes(dataset_id: str) -> "object":
@@ -142,6 +179,7 @@ def load_dataset(
     :return: the dataset as a replay buffer
     :raises UnsafeFileError: for a ``.pkl`` file without ``allow_pickle``
     """
+    check_dataset(dataset)
     if isinstance(dataset, ReplayBuffer):
         buffer = dataset
     elif str(dataset).endswith(".pkl"):
@@ -154,8 +192,8 @@ def load_dataset(
         buffer = read_pickled_buffer(dataset, device)
     else:
         return minari_to_replay_buffer(str(dataset), observation_space, action_space, device)
-    _check_spaces(
-        str(dataset) if not isinstance(dataset, ReplayBuffer) else "replay buffer", observation_space, action_space, buffer
-    )
+    name = str(dataset) if not isinstance(dataset, ReplayBuffer) else "replay buffer"
+    _check_spaces(name, observation_space, action_space, buffer)
+    _check_arrays(name, observation_space, action_space, buffer)
     check_buffer(buffer)
     return buffer

@@ -16,10 +16,19 @@ from stable_baselines3.common.utils import get_device, obs_as_tensor, set_random
 from stable_baselines3.dqn.policies import QNetwork
 from torch.nn import functional as F
 
-from sb3_course.common.checks import require, require_positive_int
+from sb3_course.common.checks import (
+    is_positive_int,
+    require,
+    require_bool,
+    require_choice,
+    require_float,
+    require_int,
+    require_seed,
+)
 from sb3_course.common.obs import Observation, first_array, map_obs, take
 from sb3_course.common.safe_load import safe_load
-from sb3_course.common.transitions import Transitions, sample_minibatches
+from sb3_course.common.spaces import UnsupportedSpaceError
+from sb3_course.common.transitions import Transitions, check_loss, check_targets, sample_minibatches
 from sb3_course.offline.datasets import load_dataset
 
 __all__ = ["FQE", "FQEResult", "episode_starts", "mean_with_ci"]
@@ -130,28 +139,40 @@ class FQE:
         self.gamma, self.n_iterations, self.gradient_steps = gamma, n_iterations, gradient_steps
         self.batch_size, self.learning_rate, self.loss, self.max_grad_norm = batch_size, learning_rate, loss, max_grad_norm
         self.epsilon, self.n_action_samples, self.target_batch_size = epsilon, n_action_samples, target_batch_size
-        self.deterministic = deterministic
-        require(self, 0.0 <= gamma <= 1.0, "gamma", "a discount factor in [0, 1]")
-        for name in ("n_iterations", "gradient_steps", "batch_size", "target_batch_size"):
-            require_positive_int(self, name)
-        require(self, loss in LOSSES, "loss", " or ".join(map(repr, LOSSES)))
-        require(self, 0.0 <= epsilon <= 1.0, "epsilon", "a probability in [0, 1]")
-        require(self, n_action_samples >= 0, "n_action_samples", "0 (the deterministic action) or a number of samples")
+        self.deterministic, self.allow_pickle, self.seed, self.algo = deterministic, allow_pickle, seed, algo
+        self._check_arguments(net_arch)
         self.device = get_device(device)
         self.model = model if isinstance(model, BaseAlgorithm) else safe_load(model, device=self.device, algo=algo)
         self.observation_space, self.action_space = self.model.observation_space, self.model.action_space
         if not isinstance(self.action_space, spaces.Discrete | spaces.Box):
-            raise ValueError(f"FQE evaluates policies with Discrete or Box actions, not {self.action_space}")
+            raise UnsupportedSpaceError(f"FQE evaluates policies with Discrete or Box actions, not {self.action_space}")
         self.net_arch = [256, 256] if net_arch is None else net_arch
-        self.seed = seed
         self.buffer = load_dataset(dataset, self.observation_space, self.action_space, "cpu", allow_pickle=allow_pickle)
         self.data = Transitions.from_replay_buffer(self.buffer)
+        self.data.check_finite()  # a NaN / inf in the dataset stops FQE before the fit
         self.starts = episode_starts(self.buffer)
         if seed is not None:
             set_random_seed(seed, using_cuda=self.device.type == "cuda")
         self.q_net = self._make_q_net()
         self.optimizer = th.optim.Adam(self.q_net.parameters(), lr=learning_rate)
         self.result: FQEResult | None = None
+
+    def _check_arguments(self, net_arch: list[int] | None) -> None:
+        require_float(self, "gamma", 0.0, 1.0, noun="discount factor")
+        for name in ("n_iterations", "gradient_steps", "batch_size", "target_batch_size"):
+            require_int(self, name, 1)
+        require_float(self, "learning_rate", 0.0, low_open=True)
+        require_choice(self, "loss", LOSSES)
+        require_float(self, "max_grad_norm", 0.0, low_open=True, allow_inf=True)
+        require_float(self, "epsilon", 0.0, 1.0, noun="probability")
+        # 0: the deterministic action, n: a number of sampled ones
+        require_int(self, "n_action_samples", 0)
+        for name in ("deterministic", "allow_pickle"):
+            require_bool(self, name)
+        require_seed(self)
+        require(self, self.algo is None or isinstance(self.algo, str), "algo", "None or an algorithm's name, e.g. 'ppo'")
+        valid_arch = net_arch is None or (isinstance(net_arch, list) and all(is_positive_int(n) for n in net_arch))
+        require(dict(net_arch=net_arch), valid_arch, "net_arch", "None or a list of integers >= 1")
 
     # ---- the Q-network ----------------------------------------------------------------------------------------------
 
@@ -253,8 +274,9 @@ class FQE:
         loss_fn = F.smooth_l1_loss if self.loss == "huber" else F.mse_loss
         # pi(.|s'_i) once: the policy is fixed
         next_policy = self._policy_in_chunks(self.data.next_observations)
-        for _ in range(self.n_iterations):
+        for iteration in range(self.n_iterations):
             targets = self.compute_targets(next_policy)
+            check_targets(targets, when := f"FQE iteration {iteration}")  # one device sync per iteration
             self.q_net.set_training_mode(True)
             minibatches = sample_minibatches(self.data, targets, self.batch_size, self.gradient_steps, self._to_tensor)
             for obs, actions, target_q in minibatches:
@@ -264,6 +286,7 @@ class FQE:
                 loss.backward()
                 th.nn.utils.clip_grad_norm_(self.q_net.parameters(), self.max_grad_norm)
                 self.optimizer.step()
+            check_loss(loss.item(), when)  # the iteration's last loss: a NaN one makes every later one NaN
         self.q_net.set_training_mode(False)
         self.result = self._initial_state_value()
         return self.result

@@ -1,13 +1,16 @@
-"""The batch of one REINFORCE update, and the variance of its gradient estimator (see docs/algorithms/reinforce.md)."""
+"""The batch of one REINFORCE update, its critic values, the variance of its gradient (see docs/algorithms/reinforce.md)."""
 
 from dataclasses import dataclass
 
 import numpy as np
 import torch as th
 from stable_baselines3.common.type_aliases import PyTorchObs
+from stable_baselines3.common.utils import obs_as_tensor
 
 from sb3_course.common.episodes import Episode
+from sb3_course.common.obs import add_batch_dim, join
 from sb3_course.common.returns import monte_carlo_returns
+from sb3_course.reinforce.policies import REINFORCEPolicy
 
 
 @dataclass
@@ -67,3 +70,26 @@ def gradient_variance(
     )
     flat = th.cat([grad.reshape(n, -1) for grad in grads], dim=1)
     return (flat.var(dim=0, unbiased=True).sum() / n).item()
+
+
+def critic_values(policy: REINFORCEPolicy, obs_tensor: PyTorchObs, episodes: list[Episode]) -> tuple[np.ndarray, np.ndarray]:
+    """
+    :param policy: the policy, with its critic ``V_phi``
+    :param obs_tensor: ``s_t`` of every step of ``episodes``, flattened
+    :param episodes: finished episodes
+    :return: ``V_phi(s_t)`` of every step and the bootstrap value ``V(s_T)`` of every episode: ``V_phi`` of the final
+        observation when the episode was truncated, 0 when it terminated
+    """
+    last_values = np.zeros(len(episodes))
+    truncated = [i for i, episode in enumerate(episodes) if episode.truncated]
+    # the critic is evaluated in eval mode (dropout, batch norm), as SB3 does during rollouts
+    training = policy.training
+    policy.set_training_mode(False)
+    with th.no_grad():
+        values = policy.predict_values(obs_tensor).cpu().numpy()
+        if truncated:
+            final_obs = join([add_batch_dim(episodes[i].final_observation) for i in truncated])
+            # truncation is not termination: bootstrap with V(s_T) (SB3 #633)
+            last_values[truncated] = policy.predict_values(obs_as_tensor(final_obs, policy.device)).cpu().numpy()  # type: ignore[arg-type]
+    policy.set_training_mode(training)
+    return values, last_values

@@ -2,7 +2,6 @@
 
 import warnings
 from collections.abc import Callable
-from functools import partial
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -16,12 +15,15 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorch
 from stable_baselines3.common.utils import FloatSchedule, obs_as_tensor, update_learning_rate
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_course.common.checks import require as require_hyperparameter
-from sb3_course.common.checks import require_positive_int
+from sb3_course.common import finite
+from sb3_course.common.checks import check_base_arguments, require_bool, require_choice, require_float, require_int, require_lr
 from sb3_course.common.episodes import Episode, EpisodeBuffer
-from sb3_course.common.obs import Observation, add_batch_dim, join, take
+from sb3_course.common.interrupt import closes_callbacks_on_error
+from sb3_course.common.obs import Observation, join, take
+from sb3_course.common.random_state import SavesRandomState
 from sb3_course.common.spaces import check_spaces
-from sb3_course.reinforce.batch import EpisodeBatch, episode_returns, gradient_variance
+from sb3_course.reinforce.batch import EpisodeBatch, critic_values, episode_returns, gradient_variance
+from sb3_course.reinforce.checks import check_targets, check_unfinished
 from sb3_course.reinforce.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, REINFORCEPolicy
 
 SelfREINFORCE = TypeVar("SelfREINFORCE", bound="REINFORCE")
@@ -31,7 +33,7 @@ SUPPORTED_ACTION_SPACES = (spaces.Discrete, spaces.Box, spaces.MultiDiscrete, sp
 SUPPORTED_OBSERVATION_SPACES = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary, spaces.Dict)
 
 
-class REINFORCE(OnPolicyAlgorithm):
+class REINFORCE(SavesRandomState, OnPolicyAlgorithm):
     """
     REINFORCE (Williams, 1992): vanilla Monte-Carlo policy gradient from complete episodes. Each update uses at least
     ``n_episodes`` finished episodes and ascends ``1/N sum_i sum_t grad log pi(a_t|s_t) (Psi_t - b(s_t))``, with
@@ -54,6 +56,8 @@ class REINFORCE(OnPolicyAlgorithm):
     :param normalize_advantage: Normalize the advantages over the batch (zero mean, unit std)
     :param ent_coef: Entropy coefficient of the loss
     :param max_grad_norm: Maximum norm of the policy gradient (clipping); ``None``: no clipping
+    :param max_unfinished_steps: Most steps an episode may run in one env without ending: REINFORCE learns from
+        finished episodes only, so an env that never ends one stops training with a ValueError (give it a time limit)
     :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
         the reported success rate, mean episode length, and mean reward over
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
@@ -90,6 +94,7 @@ class REINFORCE(OnPolicyAlgorithm):
         normalize_advantage: bool = False,
         ent_coef: float = 0.0,
         max_grad_norm: float | None = None,
+        max_unfinished_steps: int = 100_000,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -98,6 +103,7 @@ class REINFORCE(OnPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
+        check_base_arguments(verbose, stats_window_size, policy_kwargs, seed, tensorboard_log)
         super().__init__(
             policy,  # type: ignore[arg-type]
             env,
@@ -126,6 +132,7 @@ class REINFORCE(OnPolicyAlgorithm):
         self.n_value_epochs = n_value_epochs
         self.value_batch_size = value_batch_size
         self.normalize_advantage = normalize_advantage
+        self.max_unfinished_steps = max_unfinished_steps
         # moving-average baseline b (``baseline="mean"``), saved with the model
         self.mean_baseline: float | None = None
         self._check_hyperparameters()
@@ -133,18 +140,19 @@ class REINFORCE(OnPolicyAlgorithm):
             self._setup_model()
 
     def _check_hyperparameters(self) -> None:
-        require = partial(require_hyperparameter, self)
-        require_positive_int(self, "n_episodes")
-        require(0.0 <= self.gamma <= 1.0, "gamma", "a float in [0, 1]")
-        require(self.baseline in BASELINES, "baseline", f"one of {BASELINES}")
-        require(0.0 <= self.baseline_decay < 1.0, "baseline_decay", "a float in [0, 1)")
-        require_positive_int(self, "n_value_epochs")
-        require(self.value_batch_size is None or self.value_batch_size >= 1, "value_batch_size", "None or an integer >= 1")
-        require(bool(np.isfinite(self.ent_coef)), "ent_coef", "a finite float")
-        require(self.max_grad_norm is None or self.max_grad_norm > 0, "max_grad_norm", "None or a float > 0")
-        for name in ("learning_rate", "vf_learning_rate"):
-            value = getattr(self, name)
-            require(value is None or callable(value) or value > 0, name, "a float > 0 or a schedule")
+        require_int(self, "n_episodes", 1)
+        require_int(self, "max_unfinished_steps", 1)
+        require_float(self, "gamma", 0.0, 1.0)
+        require_bool(self, "reward_to_go")
+        require_choice(self, "baseline", BASELINES)
+        require_float(self, "baseline_decay", 0.0, 1.0, high_open=True)
+        require_int(self, "n_value_epochs", 1)
+        require_int(self, "value_batch_size", 1, allow_none=True)
+        require_bool(self, "normalize_advantage")
+        require_float(self, "ent_coef")
+        require_float(self, "max_grad_norm", 0.0, low_open=True, allow_none=True, allow_inf=True)
+        require_lr(self, "learning_rate")
+        require_lr(self, "vf_learning_rate", allow_none=True)
 
     def _setup_model(self) -> None:
         check_spaces(self, SUPPORTED_OBSERVATION_SPACES, SUPPORTED_ACTION_SPACES)
@@ -176,6 +184,7 @@ class REINFORCE(OnPolicyAlgorithm):
         env_will_reset = reset_num_timesteps or self._last_obs is None
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         if env_will_reset:
+            finite.check_observation(self._last_obs, "reset observation", f"num_timesteps={self.num_timesteps}")  # type: ignore[arg-type]
             n_discarded = self.rollout_buffer.reset()
             if n_discarded > 0 and self.verbose >= 1:
                 warnings.warn(f"The env was reset: {n_discarded} steps of unfinished episodes were discarded")
@@ -207,8 +216,12 @@ class REINFORCE(OnPolicyAlgorithm):
                 clipped_actions = np.clip(actions, self.action_space.low, self.action_space.high)
             new_obs, rewards, dones, infos = env.step(clipped_actions)
             self.num_timesteps += env.num_envs
+            # the first NaN / inf stops training before anything uses it
+            finite.check_step(new_obs, rewards, dones, infos, self.num_timesteps)
             self._update_info_buffer(infos, dones)
             episode_buffer.add(self._last_obs, actions, rewards, dones, infos)  # type: ignore[arg-type]
+            if episode_buffer.n_stored_steps >= self.max_unfinished_steps:
+                check_unfinished(episode_buffer, self.max_unfinished_steps)
 
             callback.update_locals(locals())
             continue_training = callback.on_step()
@@ -235,6 +248,7 @@ class REINFORCE(OnPolicyAlgorithm):
         assert entropy is not None  # every SB3 distribution of the supported spaces has one
         entropy_mean = entropy.mean()
         loss = policy_loss - self.ent_coef * entropy_mean
+        finite.check_value(loss.item(), "loss", f"num_timesteps={self.num_timesteps}")  # before the step changes anything
 
         grad_var = gradient_variance(
             log_prob, batch.advantages, batch.episode_index, len(episodes), self.policy.actor_parameters()
@@ -247,6 +261,7 @@ class REINFORCE(OnPolicyAlgorithm):
 
         if self.baseline == "value":
             value_loss = self._fit_value(batch.observations, batch.value_targets)
+            finite.check_value(value_loss, "value loss", f"num_timesteps={self.num_timesteps}")
             self.logger.record("train/value_loss", value_loss)
         self._n_updates += 1
 
@@ -275,12 +290,15 @@ class REINFORCE(OnPolicyAlgorithm):
         lengths = np.array([len(episode) for episode in episodes])
         episode_index = th.as_tensor(np.repeat(np.arange(len(episodes)), lengths), device=self.device)
 
-        values, last_values = self._critic_values(obs_tensor, episodes)
+        values, last_values = (
+            critic_values(self.policy, obs_tensor, episodes) if self.baseline == "value" else (None, np.zeros(len(episodes)))
+        )
         returns = episode_returns(episodes, self.gamma, self.reward_to_go, last_values)
         # the critic always learns the value of s_t: the reward-to-go from t
         value_targets = returns if self.reward_to_go else episode_returns(episodes, self.gamma, True, last_values)
         baselines = self._baselines(returns, values, lengths)
         advantages = returns - baselines
+        check_targets(advantages, value_targets, episodes, lengths, self.num_timesteps)
         if self.normalize_advantage and len(advantages) > 1:
             advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
 
@@ -289,29 +307,6 @@ class REINFORCE(OnPolicyAlgorithm):
             for array in (returns, value_targets, baselines, advantages)
         )
         return EpisodeBatch(obs_tensor, actions, episode_index, returns_t, value_targets_t, baselines_t, advantages_t)
-
-    def _critic_values(self, obs_tensor: PyTorchObs, episodes: list[Episode]) -> tuple[np.ndarray | None, np.ndarray]:
-        """
-        :return: ``V_phi(s_t)`` of every step (None without critic) and the bootstrap value ``V(s_T)`` of every
-            episode: ``V_phi`` of the final observation when the episode was truncated, 0 when it terminated
-            (and 0 for every episode without critic)
-        """
-        last_values = np.zeros(len(episodes))
-        if self.baseline != "value":
-            return None, last_values
-        truncated = [i for i, episode in enumerate(episodes) if episode.truncated]
-        # the critic is evaluated in eval mode (dropout, batch norm), as SB3 does during rollouts
-        training = self.policy.training
-        self.policy.set_training_mode(False)
-        with th.no_grad():
-            values = self.policy.predict_values(obs_tensor).cpu().numpy()
-            if truncated:
-                final_obs = join([add_batch_dim(episodes[i].final_observation) for i in truncated])
-                final_tensor = obs_as_tensor(final_obs, self.device)  # type: ignore[arg-type]
-                # truncation is not termination: bootstrap with V(s_T) (SB3 #633)
-                last_values[truncated] = self.policy.predict_values(final_tensor).cpu().numpy()
-        self.policy.set_training_mode(training)
-        return values, last_values
 
     def _baselines(self, returns: np.ndarray, values: np.ndarray | None, lengths: np.ndarray) -> np.ndarray:
         """
@@ -357,6 +352,7 @@ class REINFORCE(OnPolicyAlgorithm):
                 losses.append(value_loss.item())
         return float(np.mean(losses))
 
+    @closes_callbacks_on_error
     def learn(
         self: SelfREINFORCE,
         total_timesteps: int,

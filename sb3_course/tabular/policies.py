@@ -9,6 +9,9 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from sb3_course.common.checks import require_float
+from sb3_course.common.spaces import UnsupportedSpaceError
+
 
 class TabularPolicy(BasePolicy):
     """
@@ -36,7 +39,8 @@ class TabularPolicy(BasePolicy):
     ):
         for kind, space in (("observation", observation_space), ("action", action_space)):
             if not isinstance(space, spaces.Discrete):
-                raise ValueError(f"TabularPolicy does not support the {kind} space {space}; supported: Discrete")
+                raise UnsupportedSpaceError(f"TabularPolicy does not support the {kind} space {space}; supported: Discrete")
+        require_float(dict(initial_q=initial_q), "initial_q")
         super().__init__(observation_space, action_space)
         self.initial_q = float(initial_q)
         self.n_states = int(observation_space.n)  # type: ignore[attr-defined]

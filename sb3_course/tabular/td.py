@@ -5,9 +5,9 @@ The loop shared by the tabular TD control methods (Q-learning, SARSA, Expected S
 Docs: docs/algorithms/tabular.md
 """
 
+import math
 from abc import abstractmethod
 from collections.abc import Iterator
-from functools import partial
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -21,53 +21,23 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import ConstantSchedule, LinearSchedule
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_course.common.checks import require as require_hyperparameter
+from sb3_course.common import finite
+from sb3_course.common.checks import check_base_arguments, require_float, require_lr
 from sb3_course.common.exploration import epsilon_greedy
+from sb3_course.common.interrupt import closes_callbacks_on_error
 from sb3_course.common.obs import final_observation, is_truncated
+from sb3_course.common.random_state import SavesRandomState
 from sb3_course.common.spaces import check_spaces
 from sb3_course.common.value_estimates import q_of_actions
+from sb3_course.tabular.plan import PLAN_STEPS, PlannedStep, plan_steps, uniform_actions
 from sb3_course.tabular.policies import TabularPolicy
 
 SelfTabularAlgorithm = TypeVar("SelfTabularAlgorithm", bound="TabularAlgorithm")
 
 SUPPORTED_SPACES = (spaces.Discrete,)
 
-# steps planned at once by plan_steps
-PLAN_STEPS = 256
 
-# (progress remaining, epsilon, alpha, this step's exploration draws: (coins, random actions) of the n_envs envs)
-PlannedStep = tuple[float, float, float, tuple[np.ndarray, np.ndarray]]
-
-
-def uniform_actions(uniform: np.ndarray, n_actions: int) -> np.ndarray:
-    """:return: the uniformly random actions (table indices) that draws ``u ~ U[0, 1)`` stand for"""
-    # (rounding could reach n_actions when u is just below 1)
-    return np.minimum((uniform * n_actions).astype(np.int64), n_actions - 1)
-
-
-def plan_steps(model: "TabularAlgorithm", n_steps: int) -> Iterator[PlannedStep]:
-    """
-    The schedules and the epsilon-greedy draws of the next ``n_steps`` steps, in a few array operations.
-    Step ``k`` is the one that starts at ``num_timesteps + k * n_envs``: its progress remaining, epsilon and alpha
-    are exactly those of SB3's per-step ``_update_current_progress_remaining`` and the schedules.
-
-    :param model: the algorithm, at the start of the first planned step
-    :param n_steps: number of steps to plan
-    :return: an iterator over the planned steps
-    """
-    n_envs = model.n_envs
-    starts = model.num_timesteps + n_envs * np.arange(n_steps)
-    progress_remaining: list[float] = (1.0 - starts / model._total_timesteps).tolist()
-    epsilons = [float(model.exploration_schedule(p)) for p in progress_remaining]
-    alphas = [float(model.lr_schedule(p)) for p in progress_remaining]
-    # one draw for the coin and one for the random action of every env at every step
-    uniform = np.random.random((n_steps, 2, n_envs))
-    explore = uniform[:, 0] < np.array(epsilons)[:, None]
-    exploration = zip(explore, uniform_actions(uniform[:, 1], model._n_actions), strict=True)
-    return zip(progress_remaining, epsilons, alphas, exploration, strict=True)
-
-
-class TabularAlgorithm(BaseAlgorithm):
+class TabularAlgorithm(SavesRandomState, BaseAlgorithm):
     """
     Base of the tabular TD control methods: epsilon-greedy acting in each of the ``n_envs`` envs, then one TD
     update of the step's transitions towards the method's target,
@@ -125,6 +95,7 @@ class TabularAlgorithm(BaseAlgorithm):
         device: th.device | str = "cpu",
         _init_setup_model: bool = True,
     ):
+        check_base_arguments(verbose, stats_window_size, policy_kwargs, seed, tensorboard_log)
         super().__init__(
             policy,
             env,
@@ -149,12 +120,11 @@ class TabularAlgorithm(BaseAlgorithm):
             self._setup_model()
 
     def _check_hyperparameters(self) -> None:
-        require = partial(require_hyperparameter, self)
-        require(0.0 <= self.gamma <= 1.0, "gamma", "a float in [0, 1]")
-        require(0.0 <= self.exploration_fraction <= 1.0, "exploration_fraction", "a float in [0, 1]")
+        for name in ("gamma", "exploration_fraction"):
+            require_float(self, name, 0.0, 1.0)
         for name in ("exploration_initial_eps", "exploration_final_eps"):
-            require(0.0 <= getattr(self, name) <= 1.0, name, "a probability in [0, 1]")
-        require(callable(self.learning_rate) or self.learning_rate > 0, "learning_rate", "a float > 0 or a schedule")
+            require_float(self, name, 0.0, 1.0, noun="probability")
+        require_lr(self, "learning_rate")
 
     def _setup_model(self) -> None:
         check_spaces(self, SUPPORTED_SPACES, SUPPORTED_SPACES)
@@ -284,7 +254,7 @@ class TabularAlgorithm(BaseAlgorithm):
         :param next_states: ``s'``: the state after the step, the final one where a time limit cut the episode;
             where the episode terminated, ``B(s')`` is not used and this is the reset state
         :param terminated: the episode terminated (False where a time limit truncated it); None: no episode ended
-        :return: the TD errors, ``(n_envs,)``
+        :return: the TD errors, ``(n_envs,)`` (the sum of their squares is added up for the logs)
         """
         # Q(s, a) = q_flat[pairs]: one flat index to read, count, scatter (0.6-1 us/step less than q[s, a]: benchmarks.md)
         q_flat, pairs = self._q_flat, states * self._n_actions + actions
@@ -292,6 +262,10 @@ class TabularAlgorithm(BaseAlgorithm):
         not_terminal = 1.0 if terminated is None else 1.0 - terminated
         # 1-step TD error r + gamma * (1 - terminated) * B(s') - Q(s, a), all from the table before the step
         td_errors = rewards + self.gamma * not_terminal * self._bootstrap_values(next_states) - q_flat[pairs]
+        # for the logs; NaN / inf where a reward or a Q-table entry read is: checked before the update changes the table
+        self._td_error_sum += (squared := td_errors @ td_errors)
+        if finite.ENABLED and not math.isfinite(squared):
+            finite.check_td_update(squared, self._q, states, actions, rewards, next_states, td_errors, self.num_timesteps)
         # Q(s, a) += alpha * TD error, shared by the k envs at the same (s, a): each adds 1/k of its step
         np.add.at(q_flat, pairs, self._alpha * (td_errors / np.bincount(pairs)[pairs]))
         return td_errors
@@ -335,7 +309,6 @@ class TabularAlgorithm(BaseAlgorithm):
         next_states = next_obs - obs_start if obs_start else next_obs
         td_errors = self.train(states, actions, rewards, next_states, terminated)
         self._n_updates += 1
-        self._td_error_sum += td_errors @ td_errors
         self._last_obs = new_obs  # type: ignore[assignment]
         self._last_episode_starts = dones
 
@@ -368,6 +341,7 @@ class TabularAlgorithm(BaseAlgorithm):
         # SB3's own method (time/episodes, time/fps, rollout/ep_rew_mean, ...), then logger.dump()
         OffPolicyAlgorithm.dump_logs(self)  # type: ignore[arg-type]
 
+    @closes_callbacks_on_error
     def learn(
         self: SelfTabularAlgorithm,
         total_timesteps: int,
