@@ -384,3 +384,29 @@ def test_without_resume_i_keeps_the_zoo_meaning(in_tmp: Path) -> None:
     # a new folder, num_timesteps started again
     again = QLearning.load(in_tmp / "logs" / "qlearning" / "FrozenLake-v1_2" / "FrozenLake-v1.zip")
     assert again._total_timesteps == 100 and 100 <= again.num_timesteps < 200  # (8 envs: a multiple of 8)
+
+
+class SigintAt(BaseCallback):
+    """Sends this process a real SIGINT at its ``n_calls``-th step, as a Ctrl-C in the terminal would."""
+
+    def __init__(self, n_calls: int):
+        super().__init__()
+        self.at = n_calls
+
+    def _on_step(self) -> bool:
+        if self.n_calls == self.at:
+            os.kill(os.getpid(), signal.SIGINT)
+        return True
+
+
+def test_sigint_in_a_stock_learn_closes_the_recorders() -> None:
+    """A stock SB3 learn() has no finally: the SIGINT itself writes what the recorders hold before it interrupts."""
+    model = PPO("MlpPolicy", "CartPole-v1", n_steps=64, batch_size=32, n_epochs=1, seed=0, device="cpu")
+    first, last = DatasetRecorderCallback("test/ppo-first-v0"), DatasetRecorderCallback("test/ppo-last-v0")
+    with pytest.raises(KeyboardInterrupt):
+        model.learn(10_000, callback=[first, SigintAt(100), last])
+    assert model.num_timesteps == 100
+    # the signal acts between bytecodes: right after the callback, or at the end of the next recorded step
+    assert n_steps("test/ppo-first-v0") == 100
+    assert n_steps("test/ppo-last-v0") in (99, 100)
+    assert not critical_section.open_recorders

@@ -157,7 +157,8 @@ class DatasetRecorderCallback(BaseCallback):
             env = env.venv
 
     def _on_training_start(self) -> None:
-        defer_sigint()  # a Ctrl-C waits for the end of the step being recorded and of a write
+        defer_sigint()  # a Ctrl-C waits for the end of the step being recorded and of a write, then closes this
+        critical_section.open_recorders.add(self)
         last_obs = self.model._last_obs if self._normalize is None else self._normalize.get_original_obs()
         if last_obs is None:
             raise ValueError(f"DatasetRecorderCallback: {type(self.model).__name__} has no last observation")
@@ -224,6 +225,7 @@ class DatasetRecorderCallback(BaseCallback):
         the end of ``learn()`` does, and what an interrupted one does (see :mod:`sb3_course.common.interrupt`).
         Idempotent (the zoo calls it again); a later ``learn()`` with this callback records on into the same dataset.
         """
+        critical_section.open_recorders.discard(self)
         with critical_section:
             if self._episodes is not None:
                 assert self._last_obs is not None

@@ -7,7 +7,8 @@ lose what it holds. Here:
   callback given to it that has one, whatever its place in a list, a ``CallbackList`` or an ``EventCallback``, then
   re-raises;
 * :data:`critical_section`: a block that a SIGINT does not cut in the middle (the signal acts when the block ends),
-  for the few lines that keep a recording consistent;
+  for the few lines that keep a recording consistent; a SIGINT first closes the recorders registered in
+  ``critical_section.open_recorders``, so that a stock SB3 ``learn()`` (not wrapped) loses nothing either;
 * :func:`atomic_path`: a file written to a temporary file in the same folder, then renamed over the target
   (``os.replace``): a reader sees the old file or the new one, never half of one.
 """
@@ -19,6 +20,7 @@ import signal
 import threading
 import uuid
 import warnings
+import weakref
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -45,6 +47,8 @@ class _CriticalSection:
         self.pending: tuple[int, FrameType | None] | None = None
         self.previous_handler: Callable[[int, FrameType | None], Any] | None = None
         self._main_thread = threading.main_thread().ident
+        # what a SIGINT closes before it acts: the recorders of a stock learn(), which has no finally
+        self.open_recorders: weakref.WeakSet[Any] = weakref.WeakSet()
 
     def __enter__(self) -> None:
         if threading.get_ident() == self._main_thread:
@@ -58,14 +62,23 @@ class _CriticalSection:
         self.depth -= 1
         if self.depth == 0 and self.pending is not None:
             (signum, frame), self.pending = self.pending, None
-            assert self.previous_handler is not None
-            self.previous_handler(signum, frame)
+            self._interrupt(signum, frame)
 
     def handle(self, signum: int, frame: FrameType | None) -> None:
         """The SIGINT handler: act now outside a critical section, at its end inside one."""
         if self.depth > 0:
             self.pending = (signum, frame)
             return
+        self._interrupt(signum, frame)
+
+    def _interrupt(self, signum: int, frame: FrameType | None) -> None:
+        # the open recorders write what they hold first (a failing one is a warning), then the old handler acts
+        for recorder in list(self.open_recorders):
+            self.open_recorders.discard(recorder)
+            try:
+                recorder.close()
+            except Exception as error:
+                warnings.warn(f"{type(recorder).__name__}.close() failed at the interrupt: {error!r}", stacklevel=2)
         assert self.previous_handler is not None
         self.previous_handler(signum, frame)
 
