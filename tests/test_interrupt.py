@@ -35,6 +35,22 @@ QUIET = ["--eval-freq", "-1", "--num-threads", "1", "--seed", "0"]
 FQI_PARAMS = ["train_freq:100", "n_iterations:2", "gradient_steps:5", "batch_size:32", "policy_kwargs:dict(net_arch=[16])"]
 
 
+@pytest.fixture
+def python_sigint() -> Any:
+    """
+    Python's own SIGINT handler (KeyboardInterrupt) for the test: a test run started in the background by a
+    non-interactive shell (``make test &``) inherits SIGINT ignored, and then a Ctrl-C would reach nothing.
+    """
+    saved = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, saved)
+
+
+def _sigint_by_default() -> None:
+    # in the child, before Python starts: a SIGINT ignored by the test run's parents would be ignored there too
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.fixture(autouse=True)
 def minari_root(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     root = tmp_path / "minari"
@@ -156,6 +172,7 @@ def test_a_failed_write_leaves_the_dataset_as_it_was(monkeypatch: pytest.MonkeyP
     assert n_steps("test/atomic-v0") == model.num_timesteps
 
 
+@pytest.mark.usefixtures("python_sigint")
 def test_a_sigint_in_a_critical_section_acts_at_its_end() -> None:
     saved = signal.getsignal(signal.SIGINT)
     try:
@@ -236,7 +253,9 @@ def _start(algo: str, root: Path, flags: list[str], params: list[str]) -> subpro
     command = [*PYTHON_M, "train", "--algo", algo, "--env", "CartPole-v1", "-n", "1000000", "-f", "logs", *QUIET,
                *flags, "-params", *params, _recorders(f"{algo}/first-v0", f"{algo}/second-v0")]  # fmt: skip
     env = headless_env(MINARI_DATASETS_PATH=str(root / "minari"), PYTHONUNBUFFERED="1")
-    return subprocess.Popen(command, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return subprocess.Popen(
+        command, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, preexec_fn=_sigint_by_default
+    )
 
 
 def _wait_for_marker(proc: subprocess.Popen, marker: str, timeout: float = 240) -> str:
@@ -399,6 +418,7 @@ class SigintAt(BaseCallback):
         return True
 
 
+@pytest.mark.usefixtures("python_sigint")
 def test_sigint_in_a_stock_learn_closes_the_recorders() -> None:
     """A stock SB3 learn() has no finally: the SIGINT itself writes what the recorders hold before it interrupts."""
     model = PPO("MlpPolicy", "CartPole-v1", n_steps=64, batch_size=32, n_epochs=1, seed=0, device="cpu")
