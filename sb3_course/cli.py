@@ -28,7 +28,7 @@ from sb3_course.cli_checks import (
     model_file,
 )
 from sb3_course.cli_errors import TRACEBACK_OPTION, one_line_usage_errors, pop_traceback, reported_errors, usage_error
-from sb3_course.zoo import OFF_POLICY, OUR_ALGOS, default_conf_file, register_with_zoo
+from sb3_course.zoo import OFF_POLICY, OUR_ALGOS, default_conf_file, patched, register_with_zoo
 
 
 @dataclass(frozen=True)
@@ -203,12 +203,8 @@ def _plot_train(prog: str, argv: list[str]) -> None:
             print(f"Saved figure to {output}")
         show(*args, **kwargs)
 
-    plt.show = save_then_show  # type: ignore[assignment]
-    try:
-        with _zoo_argv(prog, argv):
-            plot_train()
-    finally:
-        plt.show = show
+    with patched(plt, "show", save_then_show), _zoo_argv(prog, argv):
+        plot_train()
 
 
 def _all_plots(prog: str, argv: list[str]) -> None:

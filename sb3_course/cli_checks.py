@@ -19,7 +19,7 @@ from typing import Any
 import yaml
 
 from sb3_course.cli_errors import one_line
-from sb3_course.zoo import OFF_POLICY
+from sb3_course.zoo import OFF_POLICY, patched
 
 # The keys of a yml entry that rl_zoo3's ExperimentManager takes for itself before the rest goes to the algorithm's
 # constructor (read_hyperparameters, _preprocess_hyperparams, _preprocess_normalization, _preprocess_action_noise).
@@ -238,11 +238,8 @@ def checked_hyperparameters() -> Iterator[None]:
         check_hyperparameters(self.algo, ALGOS[self.algo], hyperparams, lambda key: "-params" if key in given else in_conf)
         return hyperparams, saved_hyperparams
 
-    ExperimentManager.read_hyperparameters = read_checked  # type: ignore[method-assign]
-    try:
+    with patched(ExperimentManager, "read_hyperparameters", read_checked):
         yield
-    finally:
-        ExperimentManager.read_hyperparameters = read  # type: ignore[method-assign]
 
 
 def model_file(path: str | Path, option: str) -> Path:

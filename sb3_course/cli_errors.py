@@ -32,6 +32,8 @@ from typing import Any, NoReturn
 import yaml
 from gymnasium import error as gym_error
 
+from sb3_course.zoo import patched
+
 TRACEBACK_OPTION = "--traceback"
 
 USER_ERRORS: tuple[type[BaseException], ...] = (
@@ -96,12 +98,8 @@ def _argparse_error(self: argparse.ArgumentParser, message: str) -> NoReturn:
 @contextmanager
 def one_line_usage_errors() -> Iterator[None]:
     """Make every argparse parser (ours and the zoo's) report its errors in one line, without the usage text."""
-    error = argparse.ArgumentParser.error
-    argparse.ArgumentParser.error = _argparse_error  # type: ignore[method-assign,assignment]
-    try:
+    with patched(argparse.ArgumentParser, "error", _argparse_error):
         yield
-    finally:
-        argparse.ArgumentParser.error = error  # type: ignore[method-assign]
 
 
 def _store_dict(self: argparse.Action, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
@@ -133,13 +131,10 @@ def reported_errors(prog: str, show_traceback: bool = False) -> Iterator[None]:
     """
     from rl_zoo3.utils import StoreDict
 
-    call = StoreDict.__call__
-    StoreDict.__call__ = _store_dict  # type: ignore[method-assign]
     try:
-        yield
+        with patched(StoreDict, "__call__", _store_dict):
+            yield
     except Exception as error:
         if show_traceback or not is_user_error(error):
             raise
         usage_error(prog, error_message(error))
-    finally:
-        StoreDict.__call__ = call  # type: ignore[method-assign]

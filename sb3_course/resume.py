@@ -26,10 +26,10 @@ from typing import Any
 import numpy as np
 
 from sb3_course.common.interrupt import atomic_path, close_callbacks, walk_callbacks
+from sb3_course.zoo import patched
 
 __all__ = ["RESUME_HELP", "safe_training"]
 
-_MISSING = object()
 
 RESUME_HELP = """
 {prog} also takes:
@@ -37,20 +37,6 @@ RESUME_HELP = """
                         the replay_buffer.pkl beside it) and log into its folder instead of a new one; -n N then means
                         N more steps (default: the steps it has left). The replay_buffer.pkl is un-pickled, which runs
                         code: resume only from your own folders"""
-
-
-@contextmanager
-def _patched(owner: type, name: str, value: Any) -> Iterator[None]:
-    """Set the attribute ``name`` of the class ``owner`` for the block (then restored, or removed if inherited)."""
-    saved = vars(owner).get(name, _MISSING)
-    setattr(owner, name, value)
-    try:
-        yield
-    finally:
-        if saved is _MISSING:
-            delattr(owner, name)
-        else:
-            setattr(owner, name, saved)
 
 
 def _atomic(save: Callable[..., Any], suffix: str | None) -> Callable[..., Any]:
@@ -90,7 +76,7 @@ def _learn_closing_callbacks(zoo_learn: Callable[..., None], resume: bool) -> Ca
                 raise
 
         # on the class: an attribute of the model would be saved in its zip
-        with _patched(type(model), "learn", learn_closing):
+        with patched(type(model), "learn", learn_closing):
             zoo_learn(self, model)
 
     return learn
@@ -223,13 +209,13 @@ def safe_training(prog: str, argv: list[str]) -> Iterator[list[str]]:
             (OffPolicyAlgorithm, "save_replay_buffer", "pkl"),
             (VecNormalize, "save", None),
         ):
-            stack.enter_context(_patched(owner, name, _atomic(vars(owner)[name], suffix)))
-        stack.enter_context(_patched(ExperimentManager, "learn", _learn_closing_callbacks(ExperimentManager.learn, resume)))
+            stack.enter_context(patched(owner, name, _atomic(vars(owner)[name], suffix)))
+        stack.enter_context(patched(ExperimentManager, "learn", _learn_closing_callbacks(ExperimentManager.learn, resume)))
         if resume:
-            stack.enter_context(_patched(ExperimentManager, "__init__", _in_model_folder(ExperimentManager.__init__)))
+            stack.enter_context(patched(ExperimentManager, "__init__", _in_model_folder(ExperimentManager.__init__)))
             resuming_load = _resuming_load(ExperimentManager._load_pretrained_agent)
-            stack.enter_context(_patched(ExperimentManager, "_load_pretrained_agent", resuming_load))
-            stack.enter_context(_patched(Monitor, "__init__", _appending_monitor(Monitor.__init__)))
+            stack.enter_context(patched(ExperimentManager, "_load_pretrained_agent", resuming_load))
+            stack.enter_context(patched(Monitor, "__init__", _appending_monitor(Monitor.__init__)))
         try:
             yield zoo_argv
         except SystemExit:

@@ -33,6 +33,8 @@ from optuna.trial import FrozenTrial, TrialState
 from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.utils import ALGOS
 
+from sb3_course.zoo import patched
+
 # the zoo's samplers that take a seed (its "auto" sampler is stateful and downloaded: left as the zoo makes it)
 _SEEDED_SAMPLERS = ("random", "tpe")
 
@@ -245,12 +247,8 @@ def tuning_experiments(seeds_per_trial: int | None) -> Iterator[None]:
     """
     import rl_zoo3.train
 
-    zoo_manager = rl_zoo3.train.ExperimentManager
     # (train() only calls it)
-    rl_zoo3.train.ExperimentManager = functools.partial(  # type: ignore[misc,assignment]
-        TuningExperimentManager, seeds_per_trial=seeds_per_trial
-    )
-    try:
+    with patched(
+        rl_zoo3.train, "ExperimentManager", functools.partial(TuningExperimentManager, seeds_per_trial=seeds_per_trial)
+    ):
         yield
-    finally:
-        rl_zoo3.train.ExperimentManager = zoo_manager  # type: ignore[misc]

@@ -7,7 +7,8 @@ To add an algorithm, write its sampler/converter below and add one line to ``OUR
 
 import importlib
 import importlib.resources
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -20,6 +21,26 @@ if TYPE_CHECKING:
 # Signatures of the zoo's optuna sampler and converter tables (rl_zoo3.hyperparams_opt)
 Sampler = Callable[["BaseTrial", int, int, dict], dict[str, Any]]
 Converter = Callable[[dict[str, Any]], dict[str, Any]]
+
+_MISSING = object()
+
+
+@contextmanager
+def patched(owner: Any, name: str, value: Any) -> Iterator[None]:
+    """
+    Set the attribute ``name`` of ``owner`` (a class or a module of the zoo, SB3, argparse...) for the block, then
+    restore it, or remove it where ``owner`` only inherited it: how the launcher changes the zoo without forking it.
+    """
+    saved = vars(owner).get(name, _MISSING)
+    setattr(owner, name, value)
+    try:
+        yield
+    finally:
+        if saved is _MISSING:
+            delattr(owner, name)
+        else:
+            setattr(owner, name, saved)
+
 
 _NET_ARCH: dict[str, dict[str, list[int]]] = {
     "tiny": dict(pi=[64], vf=[64]),

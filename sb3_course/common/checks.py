@@ -124,11 +124,6 @@ def require_int(owner: Owner, name: str, low: int | None = None, high: int | Non
     require(owner, valid, name, _accepted(what, allow_none))
 
 
-def require_positive_int(owner: Owner, name: str) -> None:
-    """:raises ValueError: unless the hyperparameter ``name`` of ``owner`` is an integer >= 1 (see :func:`require_int`)"""
-    require_int(owner, name, 1)
-
-
 def require_bool(owner: Owner, name: str) -> None:
     """:raises ValueError: unless the value is a bool (the string ``"False"`` would be true)"""
     require(owner, isinstance(_value(owner, name), (bool, np.bool_)), name, "True or False")

@@ -5,11 +5,12 @@ performance profile of the normalised scores), and the ``--check`` against a ref
 """
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from sb3_course.common.interrupt import atomic_path
 
 
 def _number(value: float | None, digits: int = 1) -> str:
@@ -257,9 +258,8 @@ def _dumps(data: dict[str, Any]) -> str:
 
 def write_json(path: Path, data: dict[str, Any]) -> None:
     """Write ``data`` as JSON, atomically (a temporary file, then a rename)."""
-    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    temporary.write_text(_dumps(data))
-    os.replace(temporary, path)
+    with atomic_path(path) as temporary:
+        temporary.write_text(_dumps(data))
 
 
 def write_report(out: Path, data: dict[str, Any]) -> None:

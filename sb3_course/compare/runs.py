@@ -25,6 +25,8 @@ from typing import Any
 import numpy as np
 import yaml
 
+from sb3_course.common.interrupt import atomic_path
+
 RESULT_FILE = "result.json"
 LOG_FILE = "train.log"
 LOG_TAIL_LINES = 30
@@ -200,10 +202,8 @@ def collect_zoo_run(save_path: Path) -> dict[str, Any]:
 
 def write_result(folder: Path, result: dict[str, Any]) -> None:
     """Write ``FOLDER/result.json`` atomically (a temporary file, then a rename): it exists only when complete."""
-    folder.mkdir(parents=True, exist_ok=True)
-    temporary = folder / f".{RESULT_FILE}.{os.getpid()}.tmp"
-    temporary.write_text(json.dumps(result, indent=1))
-    os.replace(temporary, folder / RESULT_FILE)
+    with atomic_path(folder / RESULT_FILE) as temporary:
+        temporary.write_text(json.dumps(result, indent=1))
 
 
 def read_result(folder: Path) -> dict[str, Any] | None:
