@@ -21,6 +21,13 @@ each rate is the total steps over the total time of its chunks. Two ratios per a
 times the algorithm alone instead: each method learns from a ``ReplayVecEnv`` that replays a recorded stream of the
 same env at almost no cost; the microseconds per step (``n_envs`` transitions), the replay's own step subtracted, are
 the 10th percentile of the repeats (the fastest runs are the least disturbed). Fine enough to see one numpy call.
+
+    python benchmarks/tabular_throughput.py --overhead --tie-break --timesteps 8000 --repeats 41
+
+adds, in the same process, other greedy choices of the epsilon-greedy step: ``first_best`` (``argmax``, ties broken
+by index, as before issue 11), and two other ways to break the ties at random: ``kth_best`` (one draw per env picks
+the k-th maximiser via a cumsum) and ``largest_key`` (one key per action, the maximiser with the largest key), against
+the shipped one (the first best action in a random order of the actions, planned with the other draws).
 """
 
 import argparse
@@ -35,11 +42,47 @@ from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
 from sb3_course import SARSA, ExpectedSARSA, QLearning
+from sb3_course.common.exploration import epsilon_greedy
 from sb3_course.tabular.td import TabularAlgorithm
 
 ENV_ID = "FrozenLake-v1"
 N_ENVS = 8
 ALGOS: dict[str, Callable[..., TabularAlgorithm]] = {"qlearning": QLearning, "sarsa": SARSA, "expected_sarsa": ExpectedSARSA}
+
+
+def first_best(self: TabularAlgorithm, states: np.ndarray) -> np.ndarray:
+    """The greedy choice before issue 11: the first best action"""
+    explore, random_actions, _ = self._step_exploration
+    return epsilon_greedy(self._q[states].argmax(axis=1), explore, random_actions)
+
+
+# (timing only: the same draws at every step for the two alternatives below)
+DRAWS = np.random.default_rng(0).random((N_ENVS, 4))
+
+
+def kth_best(self: TabularAlgorithm, states: np.ndarray) -> np.ndarray:
+    """Ties broken at random by one draw per env: the k-th maximiser, k = floor(u * number of maximisers)"""
+    explore, random_actions, _ = self._step_exploration
+    q = self._q[states]
+    best = q == q.max(axis=1, keepdims=True)
+    k = DRAWS[:, 0] * best.sum(axis=1)
+    return epsilon_greedy((best.cumsum(axis=1) > k[:, None]).argmax(axis=1), explore, random_actions)
+
+
+def largest_key(self: TabularAlgorithm, states: np.ndarray) -> np.ndarray:
+    """Ties broken at random by one key per action: the maximiser with the largest key"""
+    explore, random_actions, _ = self._step_exploration
+    q = self._q[states]
+    return epsilon_greedy((DRAWS * (q == q.max(axis=1, keepdims=True))).argmax(axis=1), explore, random_actions)
+
+
+# the other greedy choices timed by --tie-break, as subclasses of each method
+TIE_BREAKS = {"first_best": first_best, "kth_best": kth_best, "largest_key": largest_key}
+VARIANTS: dict[str, Callable[..., TabularAlgorithm]] = {
+    f"{name}/{tie_break}": type(f"{algo.__name__}_{tie_break}", (algo,), {"_step_epsilon_greedy": method})  # type: ignore[misc]
+    for name, algo in ALGOS.items()
+    for tie_break, method in TIE_BREAKS.items()
+}
 
 
 class TimedStep:
@@ -110,7 +153,9 @@ def overhead(names: list[str], timesteps: int, repeats: int) -> dict[str, float]
             env.step(actions)
         seconds["replay"].append(time.perf_counter() - start)
         for name in names if repeat % 2 else names[::-1]:
-            model = ALGOS[name]("TabularPolicy", env, learning_rate=0.1, gamma=0.95, exploration_fraction=0.5, seed=0)
+            model = {**ALGOS, **VARIANTS}[name](
+                "TabularPolicy", env, learning_rate=0.1, gamma=0.95, exploration_fraction=0.5, seed=0
+            )
             seconds[name].append(learn_chunk(model, vec_steps * N_ENVS))
     us = {name: float(np.percentile(values, 10)) * 1e6 / vec_steps for name, values in seconds.items()}
     return {"replay_step_us": us["replay"], **{name: us[name] - us["replay"] for name in names}}
@@ -162,9 +207,11 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--algos", nargs="+", default=list(ALGOS), choices=list(ALGOS))
     parser.add_argument("--overhead", action="store_true", help="time the algorithm alone, on a replayed stream")
+    parser.add_argument("--tie-break", action="store_true", help="with --overhead: also the other greedy choices")
     args = parser.parse_args()
     if args.overhead:
-        print(json.dumps({"us_per_step": overhead(args.algos, args.timesteps, args.repeats)}, indent=1))
+        names = [f"{name}/{tie_break}" for name in args.algos for tie_break in TIE_BREAKS] if args.tie_break else []
+        print(json.dumps({"us_per_step": overhead([*args.algos, *names], args.timesteps, args.repeats)}, indent=1))
         return
     repeats = []
     for repeat in range(args.repeats):

@@ -9,6 +9,7 @@
 
 # Tuned 2026-12-13 (tabular_tuning.py, seeds 0-2, 2e5 steps): 0.7298 / 0.7298 / 0.7298 (optimum 0.7402 within the
 # 100-step limit); learning_rate 0.1, exploration_final_eps 0.05, exploration_fraction 0.5: 0.7298 / 0.7281 / 0.7298.
+# Rescored 2026-12-16, greedy ties broken at random (issue 11): the same; CliffWalking-v1 and GridWorld-v0 below too.
 FrozenLake-v1:
   n_envs: 8
   n_timesteps: !!float 2e5
@@ -29,7 +30,8 @@ CliffWalking-v1:
   exploration_fraction: 0.5
   exploration_final_eps: 0.05
 
-# Tuned 2026-12-13 (tabular_tuning.py, seeds 0-2, 3e5 steps): 7.93 / 7.93 / 7.93, the optimum.
+# Tuned 2026-12-13 (tabular_tuning.py, seeds 0-2, 3e5 steps): 7.93 / 7.93 / 7.93, the optimum. Rescored 2026-12-16,
+# greedy ties broken at random (issue 11): 7.923 / 7.930 / 7.923, the optimum on seed 1 only (not retuned).
 Taxi-v4:
   n_envs: 8
   n_timesteps: !!float 3e5

@@ -8,7 +8,8 @@
 # policy from the start distribution within the env's time limit, next to an optimal policy's.
 
 # Tuned 2026-12-13 (tabular_tuning.py, seeds 0-2, 1e5 steps): 0.7402 / 0.7402 / 0.7402, the optimum (0.7402 within
-# the 100-step limit; 0.82 without it).
+# the 100-step limit; 0.82 without it). Rescored 2026-12-16, greedy ties broken at random (issue 11): the same, and
+# the same for the three entries below.
 FrozenLake-v1:
   n_envs: 8
   n_timesteps: !!float 1e5

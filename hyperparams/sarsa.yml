@@ -11,7 +11,8 @@
 
 # Tuned 2026-12-13 (tabular_tuning.py, seeds 0-2, 2e5 steps): 0.7298 / 0.7298 / 0.7298 (optimum 0.7402 within the
 # 100-step limit); learning_rate 0.1: 0.7298 / 0.7298 / 0.5007; also 0.7298 on all three with 3e5 steps, or with
-# exploration_final_eps=0 and exploration_fraction=0.8.
+# exploration_final_eps=0 and exploration_fraction=0.8. Rescored 2026-12-16, greedy ties broken at random
+# (issue 11): the same; CliffWalking-v1 and GridWorld-v0 below too.
 FrozenLake-v1:
   n_envs: 8
   n_timesteps: !!float 2e5
@@ -33,7 +34,8 @@ CliffWalking-v1:
   exploration_final_eps: 0.05
 
 # Tuned 2026-12-13 (tabular_tuning.py, seeds 0-2, 3e5 steps): 7.890 / 7.877 / 7.883 (optimum 7.93); with
-# exploration_final_eps=0.05, exploration_fraction=0.5: 7.890 / 7.863 / 7.823.
+# exploration_final_eps=0.05, exploration_fraction=0.5: 7.890 / 7.863 / 7.823. Rescored 2026-12-16, greedy ties
+# broken at random (issue 11): 7.817 / 7.823 / 7.837 (not retuned).
 Taxi-v4:
   n_envs: 8
   n_timesteps: !!float 3e5

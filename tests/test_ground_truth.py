@@ -2,6 +2,8 @@
 Learned values against exact ones: the dynamic-programming solution of the env's ``P`` table is the oracle.
 
 - Q-learning converges to ``Q*`` (FrozenLake-v1 4x4, deterministic and slippery).
+- With the class defaults, on an env nobody tuned them for (deterministic FrozenLake8x8-v1), Q-learning's greedy
+  policy is optimal from the start and SARSA's / Expected SARSA's reach the goal.
 - The cliff world: Q-learning's greedy path is the optimal one along the edge, SARSA's a safer one; with
   epsilon = 0.1, SARSA's epsilon-greedy policy is (nearly) the best epsilon-greedy policy, Q-learning's is far worse
   (Sutton & Barto, example 6.6), all evaluated exactly.
@@ -20,6 +22,7 @@ import pytest
 import torch as th
 from gymnasium import spaces
 from gymnasium.envs.toy_text.utils import categorical_sample
+from helpers import TABULAR
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.utils import LinearSchedule
 
@@ -42,7 +45,7 @@ def test_qlearning_converges_to_q_star_on_deterministic_frozen_lake():
     )
     model.learn(20_000)
     error = np.abs(model.q_values(np.arange(16)) - q_star)
-    # measured: 2.6e-8 (seed 0; seeds 1, 2: 2.3e-7, 7.5e-9)
+    # measured: 2.7e-10 (seed 0; seeds 1, 2: 2.9e-8, 2.1e-7)
     assert error.max() <= 0.02
     # and its greedy actions are optimal (Q* has ties: any best action will do)
     actions, _ = model.predict(np.arange(16), deterministic=True)
@@ -68,11 +71,35 @@ def test_qlearning_converges_to_q_star_on_slippery_frozen_lake():
     error = np.abs(model.q_values(np.arange(16)) - q_star)
     reachable = mdp.reachable_states()
     # stated tolerance, over the 11 states where the agent acts (the holes and the goal are exact: 0): max 0.08,
-    # mean 0.025. Measured max / mean: 0.041 / 0.007 (seed 0, this test); seeds 1-4: 0.074 / 0.020, 0.029 / 0.003,
-    # 0.026 / 0.005, 0.034 / 0.008 (the rarely visited states near the goal converge last)
+    # mean 0.025. Measured max / mean: 0.071 / 0.021 (seed 0, this test); seeds 1-4: 0.031 / 0.007, 0.049 / 0.010,
+    # 0.030 / 0.006, 0.051 / 0.007 (the rarely visited states near the goal converge last)
     assert error[reachable].max() <= 0.08
     assert error[reachable].mean() <= 0.025
     assert error[~reachable].max() == 0.0
+
+
+@pytest.mark.parametrize("algo", TABULAR)
+def test_class_defaults_on_deterministic_frozen_lake_8x8(algo: type[TabularAlgorithm]) -> None:
+    """
+    The class defaults on an env nobody tuned them for. With greedy ties broken by index, the all-zero table made
+    the agent take action 0 (left) once epsilon had decayed: V(0) = 0 after 300k steps (issue 11).
+    """
+    gamma = 0.9
+    mdp = TabularMDP.from_env(gym.make("FrozenLake8x8-v1", is_slippery=False))
+    v_star = value_iteration(mdp, gamma=gamma).v[0]
+    # the goal is 14 steps from the start, the reward 1 on the last one
+    assert v_star == pytest.approx(gamma**13, abs=1e-9)
+    model = algo("TabularPolicy", gym.make("FrozenLake8x8-v1", is_slippery=False), gamma=gamma, seed=0)
+    # measured at 50k steps: V(0) = V*(0) for the three methods on seeds 0-9 (at 30k-40k some seeds still 0)
+    model.learn(50_000)
+    greedy, _ = model.predict(np.arange(mdp.n_states), deterministic=True)
+    value = policy_evaluation(mdp, greedy, gamma)[0]
+    if algo is QLearning:
+        # an optimal path from the start
+        assert value == pytest.approx(v_star, abs=1e-6)
+    else:
+        # on-policy with epsilon = 0.05 at the end: the goal is reached (by a path that may be safer than the shortest)
+        assert value > 0
 
 
 # ---------------------------------------------------------------------------------------------- the cliff world
@@ -96,9 +123,9 @@ def greedy_path(model: TabularAlgorithm) -> tuple[list[int], float]:
 
 
 def epsilon_greedy(q: np.ndarray, epsilon: float) -> np.ndarray:
-    policy = np.full(q.shape, epsilon / q.shape[1])
-    policy[np.arange(len(q)), q.argmax(axis=1)] += 1 - epsilon
-    return policy
+    """``pi(a|s)`` of epsilon-greedy in ``q`` as the methods act: the greedy share split among the maximisers."""
+    best = q == q.max(axis=1, keepdims=True)
+    return epsilon / q.shape[1] + (1.0 - epsilon) * best / best.sum(axis=1, keepdims=True)
 
 
 def best_epsilon_greedy_value(mdp: TabularMDP, epsilon: float) -> float:
@@ -154,12 +181,12 @@ def test_cliff_walking_qlearning_vs_sarsa():
         name: policy_evaluation(mdp, epsilon_greedy(model.q_values(np.arange(48)), CLIFF_EPSILON), 1.0)[CLIFF_START]
         for name, model in models.items()
     }
-    # SARSA and Expected SARSA learn (nearly) the best epsilon-greedy policy (-20.71): measured -21.01 and -21.27
-    # (seed 0, this test; seeds 1 and 2: -23.08 / -24.41 and -20.97 / -20.83)
+    # SARSA and Expected SARSA learn (nearly) the best epsilon-greedy policy (-20.71): measured -21.82 and -20.79
+    # (seed 0, this test; seeds 1 and 2: -21.92 / -20.91 and -20.77 / -20.97)
     assert best - 4.0 <= value["SARSA"] <= best + 1e-9, value
     assert best - 4.0 <= value["ExpectedSARSA"] <= best + 1e-9, value
-    # Q-learning's greedy path is optimal but its exploration falls off the cliff: measured -50.61 (seed 0; seeds 1
-    # and 2: -50.37, -51.11)
+    # Q-learning's greedy path is optimal but its exploration falls off the cliff: measured -49.67 (seed 0; seeds 1
+    # and 2: -49.70, -50.83)
     assert value["QLearning"] < best - 20, value
 
 

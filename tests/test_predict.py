@@ -175,11 +175,13 @@ def test_q_values(algo):
     assert model.q_values(obs[0]).shape == (1, n_actions)
     # epsilon-greedy with deterministic=False, as SB3's DQN
     model.exploration_rate = 0.0
-    np.testing.assert_array_equal(model.predict(obs)[0], greedy)
     if algo is FQI:
+        np.testing.assert_array_equal(model.predict(obs)[0], greedy)
         with pytest.raises(ValueError, match="Discrete"):
             trained(FQI, ACTION_SPACES["box32"]).q_values(obs)
         return
+    # (the tabular methods break greedy ties at random there: a best action, not always the first one)
+    np.testing.assert_array_equal(q_values[np.arange(16), model.predict(obs)[0]], q_values.max(axis=1))
     # the tabular methods on FrozenLake: 16 states, 4 actions
     single, state = model.predict(3, deterministic=True)
     assert state is None

@@ -1,9 +1,10 @@
 """
 The TD update of the tabular methods against the textbook: a hand-worked step with duplicate (s, a) pairs, a run replayed
 through the sequential update, SARSA's a', and the bootstrap B(s') after a truncation, a termination and an infinite
-horizon.
+horizon; greedy acting that breaks ties at random, seeded, and the bounded plan of its draws.
 """
 
+from types import SimpleNamespace
 from typing import Any
 
 import gymnasium as gym
@@ -17,6 +18,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_course import SARSA, QLearning
+from sb3_course.tabular.plan import MAX_PLANNED_DRAWS, PLAN_STEPS, plan_steps
 
 
 class ChainEnv(gym.Env):
@@ -149,3 +151,55 @@ def test_infinite_horizon(algo):
     model = tabular_model(algo, env, gamma=0.9, learning_rate=0.5)
     model.learn(4000)
     np.testing.assert_allclose(model.q_values(0), 10.0, rtol=1e-3)
+
+
+@pytest.mark.parametrize("algo", TABULAR)
+def test_greedy_ties_are_broken_at_random(algo: type[BaseAlgorithm]) -> None:
+    # epsilon 0: every action is greedy. FrozenLake's table stays all zero until the goal is reached, a tie of the
+    # 4 actions everywhere: the first best action would be action 0 (left) at every step
+    def run(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        model = tabular_model(
+            algo, n_envs=4, exploration_initial_eps=0.0, exploration_final_eps=0.0, exploration_fraction=0.0, seed=seed
+        )
+        recorder = Recorder("actions", "rewards")
+        model.learn(2000, callback=recorder)
+        return recorder.stacked("actions"), recorder.stacked("rewards"), model.q_values(np.arange(16))
+
+    actions, rewards, table = run(seed=0)
+    # every action about as often while the table is all zero, before the first reward
+    tied = actions[: rewards.nonzero()[0][0]]
+    shares = np.bincount(tied, minlength=4) / len(tied)
+    # (measured, seed 0: 268 actions, shares 0.24 / 0.26 / 0.28 / 0.22, Q-learning and Expected SARSA; SARSA 917 actions)
+    assert len(tied) > 100 and (shares > 0.15).all(), (len(tied), shares)
+    # seeded: the same seed gives the same run, another seed another one
+    same_actions, _, same_table = run(seed=0)
+    np.testing.assert_array_equal(same_actions, actions)
+    np.testing.assert_array_equal(same_table, table)
+    assert not np.array_equal(run(seed=1)[0], actions)
+    # predict: deterministic=True keeps the first best action, deterministic=False breaks the ties at random too
+    fresh = tabular_model(algo, exploration_initial_eps=0.0, exploration_final_eps=0.0)
+    states = np.zeros(400, dtype=np.int64)
+    assert (fresh.predict(states, deterministic=True)[0] == 0).all()
+    assert set(fresh.predict(states, deterministic=False)[0].tolist()) == {0, 1, 2, 3}
+
+
+def test_plan_halves_for_many_envs_and_actions() -> None:
+    # 256 steps of 1000 envs x 300 actions would be 77M draws: the plan is halved to hold at most MAX_PLANNED_DRAWS
+    n_envs, n_actions = 1000, 300
+    model = SimpleNamespace(
+        n_envs=n_envs,
+        _n_actions=n_actions,
+        num_timesteps=0,
+        _total_timesteps=10**6,
+        exploration_schedule=lambda _: 0.1,
+        lr_schedule=lambda _: 0.1,
+    )
+    steps = list(plan_steps(model, PLAN_STEPS))
+    assert len(steps) == PLAN_STEPS // 2**7 == 2
+    assert 2 * n_envs * (n_actions + 2) <= MAX_PLANNED_DRAWS < 4 * n_envs * (n_actions + 2)
+    for _, epsilon, alpha, (explore, random_actions, (flat, actions, row_starts)) in steps:
+        assert (epsilon, alpha) == (0.1, 0.1) and explore.shape == random_actions.shape == row_starts.shape == (n_envs,)
+        # each env's random order is a permutation of the actions, and flat indexes it in a (n_envs, n_actions) array
+        orders = actions.reshape(n_envs, n_actions)
+        np.testing.assert_array_equal(np.sort(orders, axis=1), np.tile(np.arange(n_actions), (n_envs, 1)))
+        np.testing.assert_array_equal(flat, orders + row_starts[:, None])

@@ -22,7 +22,9 @@ class ExpectedSARSA(TabularAlgorithm):
 
     ``B(s') = sum_a' pi(a'|s') Q(s', a') = (1 - epsilon) max_a' Q(s', a') + epsilon mean_a' Q(s', a')``
 
-    with this step's epsilon. With epsilon = 0 it is Q-learning.
+    with this step's epsilon. With epsilon = 0 it is Q-learning. The behaviour breaks greedy ties at random, which
+    splits the greedy share ``1 - epsilon`` among the maximisers: the expectation is the same, ``max_a' Q(s', a')``
+    whichever maximiser is taken.
 
     The parameters are those of :class:`~sb3_course.tabular.td.TabularAlgorithm`.
     """
@@ -30,6 +32,7 @@ class ExpectedSARSA(TabularAlgorithm):
     def _bootstrap_values(self, next_states: np.ndarray) -> np.ndarray:
         q_next, epsilon = self._q[next_states], self.exploration_rate
         # the expectation of Q(s', a') under epsilon-greedy: (1 - eps) max_a' Q(s', a') + (eps / n) sum_a' Q(s', a')
+        # (ties broken at random or not: every maximiser is worth max_a' Q(s', a'))
         return (1.0 - epsilon) * q_next.max(axis=1) + epsilon / self._n_actions * q_next.sum(axis=1)
 
     def learn(

@@ -18,6 +18,10 @@ class TabularPolicy(BasePolicy):
     A table ``Q(s, a)`` for ``Discrete`` observations and actions, acting greedily: ``pi(s) = argmax_a Q(s, a)``
     (the first best action on ties). Exploration (epsilon-greedy) belongs to the algorithm, as in SB3's DQN.
 
+    The greedy action stays deterministic, ties included: SB3's ``predict(deterministic=True)`` must be reproducible,
+    and any maximiser of ``Q*`` is optimal. While learning, and in ``predict(deterministic=False)``, the algorithm
+    breaks greedy ties at random instead (an all-zero table would otherwise take action 0 everywhere).
+
     The table is ``q_table``, a float64 ``nn.Parameter`` of shape ``(n_states, n_actions)`` without gradient
     (the TD updates are written in closed form): it is in the policy's ``state_dict``, so SB3's ``save`` / ``load``,
     ``get_parameters`` / ``set_parameters`` and ``policy.save`` / ``TabularPolicy.load`` carry it as a plain tensor

@@ -49,7 +49,7 @@ class SARSA(TabularAlgorithm):
 
     def _behaviour_actions(self, states: np.ndarray) -> np.ndarray:
         if self._next_actions is None:
-            return self._epsilon_greedy(states)
+            return self._epsilon_greedy(self._q[states])
         # a' drawn in s' by the last update; a fresh draw where the env is elsewhere now (reset after a time limit)
         if states is self._next_states:
             # the same array unless a time limit cut an episode (skips 1.2 us of ~16 a step: docs/benchmarks.md)
@@ -58,11 +58,11 @@ class SARSA(TabularAlgorithm):
         if not elsewhere.any():
             return self._next_actions
         actions = self._next_actions.copy()
-        actions[elsewhere] = self._epsilon_greedy(states[elsewhere])
+        actions[elsewhere] = self._epsilon_greedy(self._q[states[elsewhere]])
         return actions
 
     def _bootstrap_values(self, next_states: np.ndarray) -> np.ndarray:
-        # a' ~ epsilon-greedy(s'), drawn before the update and taken at the next step: Q(s', a')
+        # a' ~ epsilon-greedy(s') (greedy ties broken at random), drawn before the update and taken at the next step
         self._next_actions, self._next_states = self._step_epsilon_greedy(next_states), next_states
         return self._q[next_states, self._next_actions]
 

@@ -29,7 +29,7 @@ from sb3_course.common.obs import final_observation, is_truncated
 from sb3_course.common.random_state import SavesRandomState
 from sb3_course.common.spaces import check_spaces
 from sb3_course.common.value_estimates import q_of_actions
-from sb3_course.tabular.plan import PLAN_STEPS, PlannedStep, plan_steps, uniform_actions
+from sb3_course.tabular.plan import PLAN_STEPS, Exploration, PlannedStep, exploration_draws, greedy_actions, plan_steps
 from sb3_course.tabular.policies import TabularPolicy
 
 SelfTabularAlgorithm = TypeVar("SelfTabularAlgorithm", bound="TabularAlgorithm")
@@ -39,8 +39,8 @@ SUPPORTED_SPACES = (spaces.Discrete,)
 
 class TabularAlgorithm(SavesRandomState, BaseAlgorithm):
     """
-    Base of the tabular TD control methods: epsilon-greedy acting in each of the ``n_envs`` envs, then one TD
-    update of the step's transitions towards the method's target,
+    Base of the tabular TD control methods: epsilon-greedy acting in each of the ``n_envs`` envs (greedy ties
+    broken at random), then one TD update of the step's transitions towards the method's target,
 
     ``Q(s, a) <- Q(s, a) + alpha * (r + gamma * (1 - terminated) * B(s') - Q(s, a))``
 
@@ -76,7 +76,7 @@ class TabularAlgorithm(SavesRandomState, BaseAlgorithm):
     _q: np.ndarray
     _q_flat: np.ndarray
     # this step's planned epsilon-greedy draws, set by _step
-    _step_exploration: tuple[np.ndarray, np.ndarray]
+    _step_exploration: Exploration
 
     def __init__(
         self,
@@ -188,8 +188,9 @@ class TabularAlgorithm(SavesRandomState, BaseAlgorithm):
         deterministic: bool = False,
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
         """
-        The greedy action ``argmax_a Q(s, a)``; with ``deterministic=False`` a random action instead, for each
-        observation, with probability ``exploration_rate`` (epsilon-greedy, as SB3's DQN).
+        The greedy action ``argmax_a Q(s, a)`` (the first best action on ties, as ``TabularPolicy``); with
+        ``deterministic=False`` the epsilon-greedy action of the behaviour policy, as SB3's DQN: for each observation a
+        random action with probability ``exploration_rate``, else a greedy one with ties broken at random.
 
         :param observation: the input observation (single or batched)
         :param state: not used (no recurrent state)
@@ -197,30 +198,31 @@ class TabularAlgorithm(SavesRandomState, BaseAlgorithm):
         :param deterministic: greedy actions only
         :return: the actions and the (unused) state
         """
+        # (the policy checks the observation's shape and gives the actions theirs)
         actions, state = self.policy.predict(observation, state, episode_start, deterministic)
-        if deterministic or self.exploration_rate == 0.0:
+        if deterministic:
             return actions, state
-        explore = np.random.random(actions.shape) < self.exploration_rate
-        random_actions = np.random.randint(self._n_actions, size=actions.shape) + self._action_start
-        return epsilon_greedy(actions, explore, random_actions), state
+        acting = self._epsilon_greedy(self.q_values(np.asarray(observation).reshape(-1))) + self._action_start
+        return acting.reshape(actions.shape), state
 
-    def _epsilon_greedy(self, states: np.ndarray) -> np.ndarray:
+    def _epsilon_greedy(self, q_values: np.ndarray) -> np.ndarray:
         """
-        :param states: table indices of any batch of states, ``(batch,)``
-        :return: epsilon-greedy actions (table indices) with fresh draws (the per-step path uses the planned ones)
+        :param q_values: ``Q(s, .)`` of any batch of states, ``(batch, n_actions)``
+        :return: epsilon-greedy actions (table indices), greedy ties broken at random, with fresh draws (the per-step
+            path uses the planned ones)
         """
-        uniform = np.random.random((2, len(states)))
-        return epsilon_greedy(
-            self._q[states].argmax(axis=1), uniform[0] < self.exploration_rate, uniform_actions(uniform[1], self._n_actions)
-        )
+        uniform = np.random.random((1, len(q_values), self._n_actions + 2))
+        ((explore, random_actions, order),) = exploration_draws(uniform, self.exploration_rate, self._n_actions)
+        return epsilon_greedy(greedy_actions(q_values, order), explore, random_actions)
 
     def _step_epsilon_greedy(self, states: np.ndarray) -> np.ndarray:
         """
         :param states: table indices of one state per env, ``(n_envs,)``
-        :return: epsilon-greedy actions (table indices) with this step's planned draws: call it once per step
+        :return: epsilon-greedy actions (table indices), greedy ties broken at random, with this step's planned
+            draws: call it once per step
         """
-        explore, random_actions = self._step_exploration
-        return epsilon_greedy(self._q[states].argmax(axis=1), explore, random_actions)
+        explore, random_actions, order = self._step_exploration
+        return epsilon_greedy(greedy_actions(self._q[states], order), explore, random_actions)
 
     def _behaviour_actions(self, states: np.ndarray) -> np.ndarray:
         """
@@ -279,7 +281,7 @@ class TabularAlgorithm(SavesRandomState, BaseAlgorithm):
         planned = next(self._plan, None)
         if planned is None:
             # epsilon-greedy draws planned PLAN_STEPS steps ahead: Q-learning at 0.80-0.84 of the env's speed instead
-            # of 0.73-0.77 with per-step draws (docs/benchmarks.md, tabular throughput)
+            # of 0.73-0.77 with per-step draws (2026-12-13, before the random tie-break: docs/benchmarks.md)
             self._plan = plan_steps(self, PLAN_STEPS)
             planned = next(self._plan)
         self._current_progress_remaining, self.exploration_rate, self._alpha, self._step_exploration = planned
