@@ -7,6 +7,9 @@
 # Tuned 2026-12-13 (in-process EvalCallback, greedy 10 episodes every 2.5k steps, seeds 0-4, 25k steps): gamma 0.98
 # reached mean >= 475 at 25k/20k/-/7.5k/5k (4 of 5 seeds) but does not always stay there; gamma 0.99: 3 of 5; K=5 or
 # N=500: 2 of 5; [256, 256] + double Q + lr 5e-4: 0 of 5. See docs/benchmarks.md.
+# Reported on seeds 10-19, fixed in advance (benchmarks/reference/cartpole_value.json, 50k steps): stable on 0 of 10.
+# 2026-12-16, on seeds 0-4 at 50k (benchmarks/fqi_oscillation.py): no option tried (iterate_averaging, learning-rate
+# decays, batch 1024, double Q, gamma 0.99, K / S) reaches 475 within 25k and stays there; docs/benchmarks.md.
 CartPole-v1:
   n_timesteps: !!float 2.5e4
   policy: 'MlpPolicy'
@@ -21,7 +24,9 @@ CartPole-v1:
   exploration_final_eps: 0.05
   policy_kwargs: "dict(net_arch=[64, 64])"
 
-# Not tuned: first guess (the CartPole-v1 recipe, longer)
+# Not tuned: a first guess (the CartPole-v1 recipe, longer), checked on seed 0 only (2026-12-13: -66.1, -63.2, -65.5
+# at 80k-100k). Reported on seeds 10-14, fixed in advance, against the zoo's DQN and QR-DQN at 100k steps
+# (benchmarks/reference/acrobot_value.json): final IQM -68.8 [-71.6, -65.9], stable on 5 of 5; DQN -74.2, QR-DQN -75.3.
 Acrobot-v1:
   n_timesteps: !!float 1e5
   policy: 'MlpPolicy'

@@ -144,6 +144,8 @@ TABLE: list[tuple[Callable[..., Any], str, Any, str]] = [
     (fqi, "loss", "L2", "one of ('huber', 'mse')"),
     (fqi, "max_grad_norm", -1.0, "a float > 0 or inf"),
     (fqi, "double_q", "yes", "True or False"),
+    (fqi, "iterate_averaging", 1.0, "a float in [0, 1)"),
+    (fqi, "iterate_averaging", -0.5, "a float in [0, 1)"),
     (fqi, "dataset", "cartpole", "a Minari dataset id '(namespace/)name-vN'"),
     (fqi, "dataset", "test/cartpole", "a Minari dataset id '(namespace/)name-vN'"),
     (fqi, "dataset", 3, "a ReplayBuffer, the path of a saved one (.pkl)"),
@@ -215,6 +217,11 @@ def _case_id(build: Callable[..., Any], name: str, value: Any) -> str:
 
 
 CASES = [pytest.param(build, name, value, accepted, id=_case_id(build, name, value)) for build, name, value, accepted in TABLE]
+
+
+def test_iterate_averaging_with_reset_each_iteration() -> None:
+    with pytest.raises(ValueError, match=r"Invalid iterate_averaging=0.5: expected 0 with reset_each_iteration=True"):
+        fqi(iterate_averaging=0.5, reset_each_iteration=True)
 
 
 def test_table_size() -> None:

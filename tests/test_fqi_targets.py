@@ -257,6 +257,22 @@ def test_q_net_target_is_the_pre_iteration_q_net(kind):
 
 
 @pytest.mark.parametrize("kind", ["discrete", "box"])
+def test_iterate_averaging(kind):
+    """With iterate_averaging=beta the new iterate is beta * Q_k + (1 - beta) * (the fit), parameter by parameter."""
+    action_space = DISCRETE if kind == "discrete" else BOX
+    fits = {}
+    for beta in (0.0, 0.75):
+        model = make_model(action_space, gradient_steps=4, learning_rate=0.1, iterate_averaging=beta, seed=3)
+        set_known_weights(model)
+        before = state(model.policy.q_net)
+        model.learn(4)  # one iteration: the same fit for both betas (same seed, same start)
+        fits[beta] = state(model.policy.q_net)
+    assert not same_state(fits[0.0], before)
+    for name, value in fits[0.75].items():
+        th.testing.assert_close(value, 0.75 * before[name] + 0.25 * fits[0.0][name])
+
+
+@pytest.mark.parametrize("kind", ["discrete", "box"])
 @pytest.mark.parametrize("reset_each_iteration", [False, True])
 def test_reset_each_iteration(kind, reset_each_iteration, monkeypatch):
     """With reset_each_iteration the fit starts from fresh weights and a fresh optimizer; otherwise from the iterate."""

@@ -13,7 +13,7 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule, TrainFreq, TrainFrequencyUnit
-from stable_baselines3.common.utils import LinearSchedule, obs_as_tensor
+from stable_baselines3.common.utils import LinearSchedule, obs_as_tensor, polyak_update
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 from torch.nn import functional as F
 
@@ -60,6 +60,9 @@ class FQI(SavesRandomState, OffPolicyAlgorithm):
     :param max_grad_norm: The maximum value for the gradient clipping
     :param double_q: Double Q-learning targets (evaluate the greedy action with the iterate before)
     :param reset_each_iteration: Re-initialise the regressor (and its optimizer) before each iteration's fit
+    :param iterate_averaging: beta, the weight of the previous iterate in the new one: after each fit,
+        ``Q_{k+1} = beta Q_k + (1 - beta) Q_phi`` (in parameter space, as SB3's Polyak update), a damped step that
+        averages out the fit's noise; 0: plain FQI
     :param target_batch_size: Number of transitions per chunk of the target pass (divided by the CEM population
         for continuous actions)
     :param collection_policy: ``"epsilon_greedy"`` (on the current Q), ``"random"``, a SB3 model or its ``.zip`` path
@@ -109,6 +112,7 @@ class FQI(SavesRandomState, OffPolicyAlgorithm):
         max_grad_norm: float = 10.0,
         double_q: bool = False,
         reset_each_iteration: bool = False,
+        iterate_averaging: float = 0.0,
         target_batch_size: int = 4096,
         collection_policy: str | BaseAlgorithm = "epsilon_greedy",
         exploration_fraction: float = 0.1,
@@ -158,6 +162,7 @@ class FQI(SavesRandomState, OffPolicyAlgorithm):
         self.max_grad_norm = max_grad_norm
         self.double_q = double_q
         self.reset_each_iteration = reset_each_iteration
+        self.iterate_averaging = iterate_averaging
         self.target_batch_size = target_batch_size
         self.collection_policy = collection_policy
         self.exploration_fraction = exploration_fraction
@@ -183,6 +188,10 @@ class FQI(SavesRandomState, OffPolicyAlgorithm):
         require_choice(self, "loss", LOSSES)
         for name in ("gamma", "exploration_fraction", "exploration_initial_eps", "exploration_final_eps"):
             require_float(self, name, 0.0, 1.0)
+        require_float(self, "iterate_averaging", 0.0, 1.0, high_open=True)
+        if self.reset_each_iteration and self.iterate_averaging > 0:
+            raise ValueError(f"Invalid iterate_averaging={self.iterate_averaging!r}: expected 0 with "
+                             "reset_each_iteration=True (a fresh regressor is no average of the iterate)")  # fmt: skip
         require_float(self, "max_grad_norm", 0.0, low_open=True, allow_inf=True)
         for name in ("double_q", "reset_each_iteration", "allow_pickle"):
             require_bool(self, name)
@@ -289,6 +298,9 @@ class FQI(SavesRandomState, OffPolicyAlgorithm):
             check_loss(losses[-1], when)  # (a NaN loss makes every later one NaN)
             if not continue_training:
                 break  # stopped within the iteration: it does not count
+            if self.iterate_averaging > 0:
+                # (4) Q_{k+1} = beta Q_k + (1 - beta) Q_phi: a damped step, which averages out the fit's noise
+                polyak_update(self.policy.q_net_target.parameters(), self.policy.q_net.parameters(), self.iterate_averaging)
             self._n_iterations += 1
             self.logger.record("train/target_mean", target_mean)
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
