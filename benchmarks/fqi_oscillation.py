@@ -69,6 +69,12 @@ class ProbedFQI(FQI):
     _fitted_size = 0
 
     fit_lr_decay = False  # experimental: the learning rate decays linearly to 0 within each iteration's fit
+    averaging_ramp = 0.0  # experimental: iterate_averaging grows linearly from 0 to this over the run
+
+    def train(self, *args: Any, **kwargs: Any) -> bool:  # type: ignore[override]
+        if self.averaging_ramp:
+            self.iterate_averaging = self.averaging_ramp * (1.0 - self._current_progress_remaining)
+        return super().train(*args, **kwargs)
 
     def _setup_model(self) -> None:
         super()._setup_model()
@@ -139,6 +145,7 @@ def run(seed: int, args: argparse.Namespace) -> dict[str, Any]:
     offline = dict(dataset=args.dataset.format(seed=seed), allow_pickle=True) if args.dataset else {}
     kwargs = hyperparameters(args.set)
     ProbedFQI.fit_lr_decay = bool(kwargs.pop("fit_lr_decay", False))
+    ProbedFQI.averaging_ramp = float(kwargs.pop("averaging_ramp", 0.0))
     model = ProbedFQI("MlpPolicy", env, seed=seed, device="cpu", **offline, **kwargs)
     evaluation = Evaluation(args.eval_freq, seed)
     model.learn(args.n_timesteps, callback=evaluation)
