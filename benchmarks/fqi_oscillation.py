@@ -19,8 +19,9 @@ iteration, before its targets are computed, it records:
 - ``gap``: the median action gap ``|Q_k(s, 0) - Q_k(s, 1)|`` on the probe states, against the Bellman error.
 
 ``--set fit_lr_decay=true`` is an experiment of this script, not an option of FQI: the learning rate decays linearly
-to 0 within each iteration's fit. Greedy evaluation: 10 episodes every ``--eval-freq`` steps (SB3's
-``evaluate_policy`` on its own env, seeded).
+to 0 within each iteration's fit; so are ``averaging_ramp=B`` (``iterate_averaging`` growing linearly from 0 to B
+over the run) and ``clip_targets=true`` (targets clipped to ``[min(0, r_min), max(0, r_max)] / (1 - gamma)``).
+Greedy evaluation: 10 episodes every ``--eval-freq`` steps (SB3's ``evaluate_policy`` on its own env, seeded).
 """
 
 import argparse
@@ -94,8 +95,14 @@ class ProbedFQI(FQI):
         with th.no_grad():
             return self.policy.q_values(th.as_tensor(obs, device=self.device))
 
+    clip_targets = False  # experimental: targets clipped to the returns the dataset's rewards allow
+
     def compute_targets(self, data: Transitions) -> th.Tensor:
         targets = super().compute_targets(data)
+        if self.clip_targets:
+            # every return lies in [min(0, r_min), max(0, r_max)] / (1 - gamma)
+            low, high = min(0.0, float(data.rewards.min())), max(0.0, float(data.rewards.max()))
+            targets.clamp_(low / (1 - self.gamma), high / (1 - self.gamma))
         if not hasattr(self, "records"):
             self.records = []
         if self._probe is None:
@@ -146,6 +153,7 @@ def run(seed: int, args: argparse.Namespace) -> dict[str, Any]:
     kwargs = hyperparameters(args.set)
     ProbedFQI.fit_lr_decay = bool(kwargs.pop("fit_lr_decay", False))
     ProbedFQI.averaging_ramp = float(kwargs.pop("averaging_ramp", 0.0))
+    ProbedFQI.clip_targets = bool(kwargs.pop("clip_targets", False))
     model = ProbedFQI("MlpPolicy", env, seed=seed, device="cpu", **offline, **kwargs)
     evaluation = Evaluation(args.eval_freq, seed)
     model.learn(args.n_timesteps, callback=evaluation)
