@@ -31,7 +31,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_course import SARSA, ExpectedSARSA, QLearning
-from sb3_course.planning import TabularMDP, policy_evaluation, value_iteration
+from sb3_course.planning import TabularMDP, epsilon_greedy_policy, policy_evaluation, value_iteration
 from sb3_course.planning.dynamic_programming import q_from_v
 from sb3_course.tabular.td import TabularAlgorithm
 
@@ -56,12 +56,6 @@ def misses(model: TabularAlgorithm, mdp: TabularMDP, q_star: np.ndarray, tol: fl
     error = np.abs(model.q_values(np.arange(mdp.n_states)) - q_star)
     outside = np.flatnonzero(mdp.reachable_states() & (error.max(axis=1) > tol))
     return [f"  state {s}: |Q - Q*| {np.round(error[s], 3).tolist()}, visits {visits[s].tolist()}" for s in outside]
-
-
-def epsilon_greedy_policy(q: np.ndarray, epsilon: float) -> np.ndarray:
-    """:return: ``pi(a|s)`` of epsilon-greedy in ``q``, the greedy share ``1 - epsilon`` split among the maximisers"""
-    best = q == q.max(axis=1, keepdims=True)
-    return epsilon / q.shape[1] + (1.0 - epsilon) * best / best.sum(axis=1, keepdims=True)
 
 
 def score(model: TabularAlgorithm, mdp: TabularMDP, q_star: np.ndarray, tol: float) -> dict[str, Any]:

@@ -22,7 +22,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.utils import LinearSchedule
 
 from sb3_course import SARSA, ExpectedSARSA, QLearning
-from sb3_course.planning import TabularMDP, policy_evaluation, value_iteration
+from sb3_course.planning import TabularMDP, epsilon_greedy_policy, policy_evaluation, value_iteration
 from sb3_course.tabular.td import TabularAlgorithm
 
 CLIFF_START, CLIFF_EPSILON = 36, 0.1
@@ -39,12 +39,6 @@ def frozen_lake(seed: int, slippery: bool) -> dict[str, float]:
     model.learn(200_000 if slippery else 20_000)
     error = np.abs(model.q_values(np.arange(16)) - q_star)[mdp.reachable_states()]
     return {"max": float(error.max()), "mean": float(error.mean())}
-
-
-def epsilon_greedy_policy(q: np.ndarray, epsilon: float) -> np.ndarray:
-    """:return: ``pi(a|s)`` of epsilon-greedy in ``q`` as the methods act: the greedy share split among the maximisers"""
-    best = q == q.max(axis=1, keepdims=True)
-    return epsilon / q.shape[1] + (1.0 - epsilon) * best / best.sum(axis=1, keepdims=True)
 
 
 def greedy_path(model: TabularAlgorithm) -> tuple[list[int], float]:

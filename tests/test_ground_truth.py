@@ -27,7 +27,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.utils import LinearSchedule
 
 from sb3_course import REINFORCE, SARSA, ExpectedSARSA, QLearning
-from sb3_course.planning import TabularMDP, policy_evaluation, value_iteration
+from sb3_course.planning import TabularMDP, epsilon_greedy_policy, policy_evaluation, value_iteration
 from sb3_course.reinforce.batch import gradient_variance
 from sb3_course.tabular.td import TabularAlgorithm
 from sb3_course.wrappers import OneHotObservation
@@ -122,12 +122,6 @@ def greedy_path(model: TabularAlgorithm) -> tuple[list[int], float]:
     return path, episode_return
 
 
-def epsilon_greedy(q: np.ndarray, epsilon: float) -> np.ndarray:
-    """``pi(a|s)`` of epsilon-greedy in ``q`` as the methods act: the greedy share split among the maximisers."""
-    best = q == q.max(axis=1, keepdims=True)
-    return epsilon / q.shape[1] + (1.0 - epsilon) * best / best.sum(axis=1, keepdims=True)
-
-
 def best_epsilon_greedy_value(mdp: TabularMDP, epsilon: float) -> float:
     """Value from the start of the best epsilon-greedy policy: value iteration with the expected-SARSA backup."""
     q = np.zeros((mdp.n_states, mdp.n_actions))
@@ -136,7 +130,7 @@ def best_epsilon_greedy_value(mdp: TabularMDP, epsilon: float) -> float:
         q, previous = mdp.rewards + mdp.transitions @ v, q
         if np.abs(q - previous).max() < 1e-10:
             break
-    return float(policy_evaluation(mdp, epsilon_greedy(q, epsilon), 1.0)[CLIFF_START])
+    return float(policy_evaluation(mdp, epsilon_greedy_policy(q, epsilon), 1.0)[CLIFF_START])
 
 
 def _rows_between_start_and_goal(path: list[int]) -> set[int]:
@@ -178,7 +172,7 @@ def test_cliff_walking_qlearning_vs_sarsa():
     best = best_epsilon_greedy_value(mdp, CLIFF_EPSILON)
     assert best == pytest.approx(-20.708, abs=1e-3)
     value = {
-        name: policy_evaluation(mdp, epsilon_greedy(model.q_values(np.arange(48)), CLIFF_EPSILON), 1.0)[CLIFF_START]
+        name: policy_evaluation(mdp, epsilon_greedy_policy(model.q_values(np.arange(48)), CLIFF_EPSILON), 1.0)[CLIFF_START]
         for name, model in models.items()
     }
     # SARSA and Expected SARSA learn (nearly) the best epsilon-greedy policy (-20.71): measured -21.82 and -20.79

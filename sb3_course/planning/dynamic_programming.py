@@ -131,3 +131,14 @@ def policy_iteration(env: MDPLike, gamma: float = 0.99, max_iterations: int = 10
             return PlanningResult(v=q[states, policy], q=q, policy=policy, n_iterations=iteration)
         policy = new_policy
     raise RuntimeError(f"Policy iteration on {mdp.name} did not converge in {max_iterations} improvements (gamma={gamma})")
+
+
+def epsilon_greedy_policy(q: np.ndarray, epsilon: float) -> np.ndarray:
+    """
+    :param q: ``Q(s, .)`` of every state, ``(n_states, n_actions)``
+    :param epsilon: probability of a uniformly random action
+    :return: ``pi(a|s)`` of epsilon-greedy in ``q`` as the tabular methods act: the greedy share ``1 - epsilon`` split
+        among the maximisers (ties broken at random), for :func:`policy_evaluation`
+    """
+    best = q == q.max(axis=1, keepdims=True)
+    return epsilon / q.shape[1] + (1.0 - epsilon) * best / best.sum(axis=1, keepdims=True)
