@@ -385,8 +385,8 @@ def test_collect_then_offline_train(tmp_path):
 
 def test_online_train_then_enjoy(tmp_path):
     overrides = ["-params", *TINY_PARAMS] if default_conf_file("fqi").is_file() else []
-    train = ["train", "--algo", "fqi", "--env", "CartPole-v1", "-n", "500", "-f", "logs", *THREADS, *conf_args(tmp_path)]
-    proc = run_with_datasets(*train, *overrides, cwd=tmp_path)
+    train = ["train", "--algo", "fqi", "--env", "CartPole-v1", "-n", "500", "--seed", "0", "-f", "logs", *THREADS]
+    proc = run_with_datasets(*train, *conf_args(tmp_path), *overrides, cwd=tmp_path)
     assert proc.returncode == 0, output(proc, tail=3000)
     if default_conf_file("fqi").is_file():
         assert f"Loading hyperparameters from: {default_conf_file('fqi')}" in proc.stdout
@@ -397,7 +397,8 @@ def test_online_train_then_enjoy(tmp_path):
     assert monitor_episodes(run_folder) > 0
 
     (tmp_path / "spy.py").write_text(textwrap.dedent(BUFFER_SPY))
-    enjoy = ["enjoy", "--algo", "fqi", "--env", "CartPole-v1", "-f", "logs", "--exp-id", "1", "-n", "60", "--no-render"]
+    # (600 steps: CartPole's time limit of 500 ends an episode even when the greedy policy balances)
+    enjoy = ["enjoy", "--algo", "fqi", "--env", "CartPole-v1", "-f", "logs", "--exp-id", "1", "-n", "600", "--no-render"]
     env = {**minari_env(tmp_path), "BUFFER_SIZES_FILE": str(tmp_path / "sizes.json")}
     proc = subprocess.run(
         [sys.executable, str(tmp_path / "spy.py"), *enjoy, *THREADS],
