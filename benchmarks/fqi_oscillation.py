@@ -20,7 +20,10 @@ iteration, before its targets are computed, it records:
 
 ``--set fit_lr_decay=true`` is an experiment of this script, not an option of FQI: the learning rate decays linearly
 to 0 within each iteration's fit; so are ``averaging_ramp=B`` (``iterate_averaging`` growing linearly from 0 to B
-over the run) and ``clip_targets=true`` (targets clipped to ``[min(0, r_min), max(0, r_max)] / (1 - gamma)``).
+over the run), ``clip_targets=true`` (targets clipped to ``[min(0, r_min), max(0, r_max)] / (1 - gamma)``),
+``advantage_learning=A`` (Baird's advantage learning: ``y -= A (max_b Q_k(s, b) - Q_k(s, a))``, which widens the
+action gaps) and ``normalize=true`` (observations normalized by SB3's ``VecNormalize``, as the zoo's ``normalize``).
+Options of FQI's policy go through ``policy_kwargs``, e.g. ``--set "policy_kwargs=dict(net_arch=[64, 64], n_critics=2)"``.
 Greedy evaluation: 10 episodes every ``--eval-freq`` steps (SB3's ``evaluate_policy`` on its own env, seeded).
 """
 
@@ -38,6 +41,7 @@ from rl_zoo3.utils import linear_schedule
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize, sync_envs_normalization
 
 from sb3_course import FQI
 from sb3_course.common.transitions import Transitions
@@ -93,9 +97,10 @@ class ProbedFQI(FQI):
 
     def _q(self, obs: np.ndarray) -> th.Tensor:
         with th.no_grad():
-            return self.policy.q_values(th.as_tensor(obs, device=self.device))
+            return self.policy.q_values(self._to_tensor(obs))  # type: ignore[arg-type]
 
     clip_targets = False  # experimental: targets clipped to the returns the dataset's rewards allow
+    advantage_learning = 0.0  # experimental: y -= alpha (max_b Q_k(s, b) - Q_k(s, a)), Baird's advantage learning
 
     def compute_targets(self, data: Transitions) -> th.Tensor:
         targets = super().compute_targets(data)
@@ -103,6 +108,10 @@ class ProbedFQI(FQI):
             # every return lies in [min(0, r_min), max(0, r_max)] / (1 - gamma)
             low, high = min(0.0, float(data.rewards.min())), max(0.0, float(data.rewards.max()))
             targets.clamp_(low / (1 - self.gamma), high / (1 - self.gamma))
+        if self.advantage_learning:
+            q_s = self._q(np.asarray(data.observations))
+            q_sa = q_s.gather(1, th.as_tensor(data.actions).long().reshape(-1, 1)).flatten()
+            targets -= self.advantage_learning * (q_s.max(dim=1).values - q_sa)
         if not hasattr(self, "records"):
             self.records = []
         if self._probe is None:
@@ -110,7 +119,7 @@ class ProbedFQI(FQI):
         q_probe = self._q(self._probe)
         greedy = q_probe.argmax(dim=1).numpy()
         first_of_round = len(data) != self._fitted_size
-        q_sa = self.policy.q_value(th.as_tensor(data.observations), th.as_tensor(data.actions).reshape(-1, 1))
+        q_sa = self.policy.q_value(self._to_tensor(data.observations), th.as_tensor(data.actions).reshape(-1, 1))
         errors = (q_sa.detach().reshape(-1) - targets).abs().numpy()
         record = dict(
             num_timesteps=self.num_timesteps,
@@ -133,13 +142,17 @@ class ProbedFQI(FQI):
 
 
 class Evaluation(BaseCallback):
-    def __init__(self, eval_freq: int, seed: int):
+    def __init__(self, eval_freq: int, seed: int, normalize: bool = False):
         super().__init__()
         self.eval_freq, self.results = eval_freq, []
         self.eval_env = make_vec_env(ENV_ID, n_envs=1, seed=seed + 1000)
+        if normalize:
+            self.eval_env = VecNormalize(self.eval_env, training=False, norm_reward=False)
 
     def _on_step(self) -> bool:
         if self.num_timesteps % self.eval_freq == 0:
+            if isinstance(self.eval_env, VecNormalize):
+                sync_envs_normalization(self.training_env, self.eval_env)
             mean, _ = evaluate_policy(self.model, self.eval_env, n_eval_episodes=10, deterministic=True)
             self.results.append((self.num_timesteps, float(mean)))
         return True
@@ -147,15 +160,19 @@ class Evaluation(BaseCallback):
 
 def run(seed: int, args: argparse.Namespace) -> dict[str, Any]:
     th.set_num_threads(1)
-    env = make_vec_env(ENV_ID, n_envs=1, seed=seed)
+    env: VecEnv = make_vec_env(ENV_ID, n_envs=1, seed=seed)
     # offline: DATASET may hold {seed}, e.g. a replay buffer per seed of the run that recorded it
     offline = dict(dataset=args.dataset.format(seed=seed), allow_pickle=True) if args.dataset else {}
     kwargs = hyperparameters(args.set)
     ProbedFQI.fit_lr_decay = bool(kwargs.pop("fit_lr_decay", False))
     ProbedFQI.averaging_ramp = float(kwargs.pop("averaging_ramp", 0.0))
     ProbedFQI.clip_targets = bool(kwargs.pop("clip_targets", False))
+    ProbedFQI.advantage_learning = float(kwargs.pop("advantage_learning", 0.0))
+    normalize = bool(kwargs.pop("normalize", False))  # the zoo's `normalize: "dict(norm_reward=False)"`
+    if normalize:
+        env = VecNormalize(env, norm_reward=False)
     model = ProbedFQI("MlpPolicy", env, seed=seed, device="cpu", **offline, **kwargs)
-    evaluation = Evaluation(args.eval_freq, seed)
+    evaluation = Evaluation(args.eval_freq, seed, normalize)
     model.learn(args.n_timesteps, callback=evaluation)
     return dict(seed=seed, evaluations=evaluation.results, records=model.records)
 

@@ -18,7 +18,8 @@ REFERENCE = ROOT / "benchmarks" / "reference"
 DOC = ROOT / "docs" / "benchmarks.md"
 BEGIN, END = "<!-- reference:begin (benchmarks/reference_doc.py) -->", "<!-- reference:end -->"
 OURS = {"reinforce", "fqi", "qlearning", "sarsa", "expected_sarsa"}
-ORDER = ["cartpole_pg", "cartpole_value", "acrobot_pg", "acrobot_value", "frozenlake_tabular", "cliffwalking_tabular"]
+ORDER = ["cartpole_pg", "cartpole_value", "cartpole_report", "acrobot_pg", "acrobot_value"]
+ORDER += ["frozenlake_tabular", "cliffwalking_tabular"]
 
 
 def _number(x: float | None, digits: int = 1) -> str:

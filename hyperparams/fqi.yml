@@ -4,25 +4,27 @@
 # Offline: add `-params dataset:"'namespace/name-v0'"` (a local Minari dataset) or a `.pkl` replay buffer path;
 # then one timestep is one gradient step.
 
-# Tuned 2026-12-13 (in-process EvalCallback, greedy 10 episodes every 2.5k steps, seeds 0-4, 25k steps): gamma 0.98
-# reached mean >= 475 at 25k/20k/-/7.5k/5k (4 of 5 seeds) but does not always stay there; gamma 0.99: 3 of 5; K=5 or
-# N=500: 2 of 5; [256, 256] + double Q + lr 5e-4: 0 of 5. See docs/benchmarks.md.
-# Reported on seeds 10-19, fixed in advance (benchmarks/reference/cartpole_value.json, 50k steps): stable on 0 of 10.
-# 2026-12-16, on seeds 0-4 at 50k (benchmarks/fqi_oscillation.py): no option tried (iterate_averaging, learning-rate
-# decays, batch 1024, double Q, gamma 0.99, K / S) reaches 475 within 25k and stays there; docs/benchmarks.md.
+# Tuned on seeds 0-5 (benchmarks/fqi_oscillation.py, greedy 10 episodes every 2.5k steps, 50k steps; docs/benchmarks.md,
+# "Why the iterates oscillate"). 2026-12-20: two Q-networks and their min (n_critics=2, Maxmin Q-learning) keep the
+# targets at the bound without damping: 6 of 6 reach mean >= 475 within 25k; with the learning rate decaying to 0
+# (lin_1e-3), 5 of 6 also stay >= 475 for the last 3 evaluations. Epsilon decays over 7.5k steps, as in the earlier
+# 25k entry (gamma 0.98, N=1000, K=10, S=100, tuned 2026-12-13 on seeds 0-4; on seeds 10-19, stable on 0 of 10).
+# Reported on seeds 20-29, fixed in advance (benchmarks/reference/cartpole_report.json, 2026-12-20): >= 475 within 25k
+# on 7 of 10, stable for the last 3 evaluations on 6 of 10 (the issue's bar: 9 and 9), final IQM 495.1.
+# Offline (20k gradient steps from zoo DQN buffers; tuning: DQN seeds 0-1, report: 10-14): final >= 475 on 4 of 5.
 CartPole-v1:
-  n_timesteps: !!float 2.5e4
+  n_timesteps: !!float 5e4
   policy: 'MlpPolicy'
-  learning_rate: !!float 1e-3
+  learning_rate: lin_1e-3
   batch_size: 256
   buffer_size: 100000
   train_freq: 1000
   n_iterations: 10
   gradient_steps: 100
   gamma: 0.98
-  exploration_fraction: 0.3
+  exploration_fraction: 0.15
   exploration_final_eps: 0.05
-  policy_kwargs: "dict(net_arch=[64, 64])"
+  policy_kwargs: "dict(net_arch=[64, 64], n_critics=2)"
 
 # Not tuned: a first guess (the CartPole-v1 recipe, longer), checked on seed 0 only (2026-12-13: -66.1, -63.2, -65.5
 # at 80k-100k). Reported on seeds 10-14, fixed in advance, against the zoo's DQN and QR-DQN at 100k steps

@@ -44,6 +44,11 @@ def fqi_cem(**policy_kwargs: Any) -> Any:
     return make_model(FQI, "Pendulum-v1", policy_kwargs=dict(net_arch=[16], **policy_kwargs))
 
 
+def fqi_policy(**policy_kwargs: Any) -> Any:
+    """FQI with Discrete actions: the bad argument is one of its policy's."""
+    return make_model(FQI, policy_kwargs=dict(net_arch=[16], **policy_kwargs))
+
+
 def qlearning(**kwargs: Any) -> Any:
     return tabular_model(QLearning, **kwargs)
 
@@ -153,6 +158,8 @@ TABLE: list[tuple[Callable[..., Any], str, Any, str]] = [
     (fqi, "action_noise", "ou", "None or a SB3 ActionNoise"),
     (fqi, "replay_buffer_class", "ReplayBuffer", "None or a subclass of SB3's ReplayBuffer"),
     (fqi, "tensorboard_log", 3, "None or a folder path"),
+    (fqi_policy, "n_critics", 0, "an integer >= 1"),
+    (fqi_cem, "n_critics", 2.0, "an integer >= 1"),
     (fqi_cem, "cem_population", 1, "an integer >= 2"),
     (fqi_cem, "cem_population", 8.0, "an integer >= 2"),
     (fqi_cem, "cem_iterations", 0, "an integer >= 1"),

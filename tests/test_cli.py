@@ -481,7 +481,7 @@ ZOO_ALGOS: dict[str, dict[str, Any]] = {
 
 
 def _zoo_entry(algo: str) -> dict[str, Any]:
-    entry = dict(ZOO_ALGOS[algo], policy="MlpPolicy", policy_kwargs="dict(net_arch=[16])")
+    entry: dict[str, Any] = {**ZOO_ALGOS[algo], "policy": "MlpPolicy", "policy_kwargs": "dict(net_arch=[16])"}
     eval_freq = 500 // entry["n_envs"]
     entry["callback"] = [
         # first: the zoo calls callbacks[0].on_training_end() once more after learn()

@@ -273,6 +273,31 @@ def test_iterate_averaging(kind):
 
 
 @pytest.mark.parametrize("kind", ["discrete", "box"])
+def test_n_critics_targets_are_the_min(kind):
+    """With n_critics=2 the targets maximise the min of the two Q-networks, and the fit regresses each on them."""
+    if kind == "discrete":
+        model = make_model(DISCRETE, policy_kwargs=dict(net_arch=[], n_critics=2))
+        set_layer(model.policy.q_net.q_net[0], W, B)
+        set_layer(model.policy.q_net.others[0].q_net[0], W_TARGET, B_TARGET)
+        q_next = np.minimum(next_obs() @ W.T + B, next_obs() @ W_TARGET.T + B_TARGET)
+        expected = rewards() + GAMMA * (1.0 - TERMINATED) * q_next.max(axis=1)
+        # the check can fail: the max of either network alone differs on this data
+        assert not np.allclose(expected, discrete_expected(False), atol=1e-3)
+    else:
+        model = make_model(BOX, policy_kwargs=dict(net_arch=[], cem_initial_std=3.0, cem_population=64, n_critics=2))
+        first, second = (critic[0] for critic in model.policy.q_net.q_networks)
+        set_layer(first, WC, BC)
+        set_layer(second, WC, BC - 1.0)  # the second critic is the lower one everywhere
+        expected = box_expected(False) - GAMMA * (1.0 - TERMINATED)
+    targets = model.compute_targets(model.transitions())
+    np.testing.assert_allclose(targets.numpy(), expected, rtol=1e-5, atol=1e-5)
+    before = state(model.policy.q_net)
+    model.learn(3)
+    changed = {name.split(".")[0] for name, value in state(model.policy.q_net).items() if not th.equal(value, before[name])}
+    assert changed == ({"q_net", "others"} if kind == "discrete" else {"qf0", "qf1"})
+
+
+@pytest.mark.parametrize("kind", ["discrete", "box"])
 @pytest.mark.parametrize("reset_each_iteration", [False, True])
 def test_reset_each_iteration(kind, reset_each_iteration, monkeypatch):
     """With reset_each_iteration the fit starts from fresh weights and a fresh optimizer; otherwise from the iterate."""

@@ -475,6 +475,25 @@ def test_fqi_replay_buffer_round_trip(tmp_path, kind):
     assert loaded.replay_buffer is other and other.full
 
 
+@pytest.mark.parametrize("kind", ["discrete", "box"])
+def test_fqi_n_critics_round_trip(tmp_path, kind):
+    """Two Q-networks are saved and loaded as two: the same n_critics, every weight, the same greedy actions."""
+    policy_kwargs = dict(net_arch=[16], n_critics=2)
+    if kind == "box":
+        policy_kwargs.update(cem_population=16, cem_iterations=2, cem_elite_frac=0.25)
+    model = fqi_model(kind, policy_kwargs=policy_kwargs)
+    model.learn(80)
+    model.save(tmp_path / "model.zip")
+    loaded = FQI.load(tmp_path / "model.zip", device="cpu")
+    assert loaded.policy.n_critics == 2
+    saved, restored = model.policy.state_dict(), loaded.policy.state_dict()
+    assert saved.keys() == restored.keys() and len(saved) == 2 * len(fqi_model(kind).policy.state_dict())
+    for name, value in saved.items():
+        th.testing.assert_close(restored[name], value)
+    obs = np.stack([model.observation_space.sample() for _ in range(8)])
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+
+
 def test_fqi_load_with_small_buffer(tmp_path, monkeypatch):
     """FQI.load(path, buffer_size=1) (what enjoy does) allocates no buffer of the saved size."""
     model = fqi_model("discrete", buffer_size=100_000)

@@ -279,8 +279,8 @@ class FQI(SavesRandomState, OffPolicyAlgorithm):
             self.policy.set_training_mode(True)
             minibatches = sample_minibatches(data, targets, batch_size, gradient_steps, self._to_tensor)
             for obs, actions, target_q_values in minibatches:
-                current_q_values = self.policy.q_value(obs, actions)
-                loss = loss_fn(current_q_values, target_q_values)
+                current_q_values = self.policy.critic_values(obs, actions)  # (batch, n_critics): each regressed on y
+                loss = th.stack([loss_fn(q_values, target_q_values) for q_values in current_q_values.unbind(1)]).sum()
                 self.policy.optimizer.zero_grad()
                 loss.backward()
                 th.nn.utils.clip_grad_norm_(self.policy.q_net.parameters(), self.max_grad_norm)

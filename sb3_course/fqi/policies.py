@@ -15,7 +15,7 @@ from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
 from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, FlattenExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
-from stable_baselines3.dqn.policies import DQNPolicy
+from stable_baselines3.dqn.policies import DQNPolicy, QNetwork
 from torch import nn
 
 from sb3_course.common.cem import cem_maximize, seeded_generator
@@ -23,6 +23,24 @@ from sb3_course.common.checks import require_float, require_int
 from sb3_course.common.obs import Observation
 from sb3_course.common.torch_layers import DQN2013CNN, cnn_extractor_kwargs
 from sb3_course.common.value_estimates import q_of_actions
+
+
+class MinQNetwork(QNetwork):
+    """
+    Several Q-networks, each with its own features extractor, regressed on the same targets; the Q-value is their
+    minimum (Maxmin Q-learning): the max in the targets then overestimates less, without slowing them down.
+    """
+
+    def __init__(self, net_args: list[dict[str, Any]]):
+        super().__init__(**net_args[0])
+        self.others = nn.ModuleList(QNetwork(**args) for args in net_args[1:])
+
+    def critics(self, obs: PyTorchObs) -> th.Tensor:
+        """:return: every Q-network's ``Q(s, .)``, shape (batch, n_critics, n_actions)"""
+        return th.stack([super().forward(obs), *(other(obs) for other in self.others)], dim=1)
+
+    def forward(self, obs: PyTorchObs) -> th.Tensor:
+        return self.critics(obs).min(dim=1).values
 
 
 class FQIPolicy(DQNPolicy):
@@ -35,6 +53,8 @@ class FQIPolicy(DQNPolicy):
     :param lr_schedule: Learning rate schedule (``lr_schedule(1)`` is the initial value)
     :param net_arch: Hidden layers of the Q-network (default ``[64, 64]``; ``[]`` after a CNN)
     :param activation_fn: Activation function
+    :param n_critics: Number of Q-networks fitted to the same targets, the Q-value being their minimum
+        (:class:`MinQNetwork`); 1: one Q-network
     :param features_extractor_class: Features extractor
     :param features_extractor_kwargs: Keyword arguments of the features extractor
     :param normalize_images: Divide image observations by 255
@@ -49,12 +69,15 @@ class FQIPolicy(DQNPolicy):
         lr_schedule: Schedule,
         net_arch: list[int] | None = None,
         activation_fn: type[nn.Module] = nn.ReLU,
+        n_critics: int = 1,
         features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
         features_extractor_kwargs: dict[str, Any] | None = None,
         normalize_images: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ):
+        require_int(dict(n_critics=n_critics), "n_critics", 1)
+        self.n_critics = n_critics  # read by make_q_net, which DQNPolicy's constructor calls
         if net_arch is None and issubclass(features_extractor_class, DQN2013CNN):
             net_arch = []  # DQNPolicy does this for NatureCNN only
         super().__init__(
@@ -72,6 +95,15 @@ class FQIPolicy(DQNPolicy):
             optimizer_kwargs=optimizer_kwargs,
         )
 
+    def make_q_net(self) -> QNetwork:
+        if self.n_critics == 1:
+            return super().make_q_net()
+        net_args = [self._update_features_extractor(self.net_args, features_extractor=None) for _ in range(self.n_critics)]
+        return MinQNetwork(net_args).to(self.device)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        return {**super()._get_constructor_parameters(), "n_critics": self.n_critics}
+
     def q_value(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
         """
         :param obs: Observations
@@ -79,6 +111,13 @@ class FQIPolicy(DQNPolicy):
         :return: ``Q_phi(s, a)`` of the current iterate, shape (batch,)
         """
         return self.q_net(obs).gather(1, actions.long().reshape(-1, 1)).flatten()
+
+    def critic_values(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
+        """:return: every Q-network's ``Q_phi(s, a)``, the regression's outputs, shape (batch, n_critics)"""
+        if not isinstance(self.q_net, MinQNetwork):
+            return self.q_value(obs, actions).reshape(-1, 1)
+        index = actions.long().reshape(-1, 1, 1).expand(-1, self.n_critics, 1)
+        return self.q_net.critics(obs).gather(2, index).squeeze(2)
 
     def max_q(self, obs: PyTorchObs, double_q: bool) -> th.Tensor:
         """
@@ -146,6 +185,7 @@ class CEMQPolicy(BasePolicy):
     :param lr_schedule: Learning rate schedule (``lr_schedule(1)`` is the initial value)
     :param net_arch: Hidden layers of the critic
     :param activation_fn: Activation function
+    :param n_critics: Number of critics fitted to the same targets, the Q-value being their minimum (as TD3's)
     :param cem_iterations: CEM iterations per argmax
     :param cem_population: Actions sampled per state and CEM iteration
     :param cem_elite_frac: Fraction of the population kept as elites
@@ -168,6 +208,7 @@ class CEMQPolicy(BasePolicy):
         lr_schedule: Schedule,
         net_arch: list[int] | None = None,
         activation_fn: type[nn.Module] = nn.ReLU,
+        n_critics: int = 1,
         cem_iterations: int = 3,
         cem_population: int = 64,
         cem_elite_frac: float = 0.1,
@@ -188,7 +229,9 @@ class CEMQPolicy(BasePolicy):
             normalize_images=normalize_images,
             squash_output=True,  # actions live in [-1, 1]; predict() unscales them to the env's bounds
         )
-        cem = dict(cem_iterations=cem_iterations, cem_population=cem_population)
+        cem = dict(cem_iterations=cem_iterations, cem_population=cem_population, n_critics=n_critics)
+        require_int(cem, "n_critics", 1)
+        self.n_critics = n_critics
         require_int(cem, "cem_iterations", 1)
         require_int(cem, "cem_population", 2)
         require_float(dict(cem_elite_frac=cem_elite_frac), "cem_elite_frac", 0.0, 1.0, low_open=True)
@@ -215,7 +258,7 @@ class CEMQPolicy(BasePolicy):
             features_dim=features_extractor.features_dim,
             activation_fn=self.activation_fn,
             normalize_images=self.normalize_images,
-            n_critics=1,
+            n_critics=self.n_critics,
             share_features_extractor=False,  # the critic's loss trains its features extractor
         ).to(self.device)
 
@@ -225,6 +268,7 @@ class CEMQPolicy(BasePolicy):
             dict(
                 net_arch=self.net_arch,
                 activation_fn=self.activation_fn,
+                n_critics=self.n_critics,
                 cem_iterations=self.cem_kwargs["iterations"],
                 cem_population=self.cem_kwargs["population"],
                 cem_elite_frac=self.cem_kwargs["elite_frac"],
@@ -244,8 +288,12 @@ class CEMQPolicy(BasePolicy):
         :param actions: Scaled actions in ``[-1, 1]``, shape (batch, action_dim)
         :return: ``Q_phi(s, a)`` of the current iterate, shape (batch,)
         """
+        return self.critic_values(obs, actions).min(dim=1).values
+
+    def critic_values(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
+        """:return: every critic's ``Q_phi(s, a)``, the regression's outputs, shape (batch, n_critics)"""
         # forward(), not q1_forward(): the latter computes the features without gradient
-        return self.q_net(obs, actions.float())[0].flatten()
+        return th.cat(self.q_net(obs, actions.float()), dim=1)
 
     def action_value(self, observations: Observation, actions: np.ndarray) -> np.ndarray:
         """
@@ -273,7 +321,7 @@ class CEMQPolicy(BasePolicy):
         generator = seeded_generator(features.device) if deterministic else None
 
         def q_function(state_index: th.Tensor, actions: th.Tensor) -> th.Tensor:
-            return q_net.q_networks[0](th.cat([features[state_index], actions], dim=1)).flatten()
+            return min_over_critics(q_net, features[state_index], actions)
 
         return cem_maximize(q_function, batch_size, self.action_dim, features.device, generator=generator, **self.cem_kwargs)  # type: ignore[arg-type]
 
@@ -286,7 +334,10 @@ class CEMQPolicy(BasePolicy):
         actions, values = self.cem_argmax(obs, self.q_net)
         if not double_q:
             return values
-        return self.q_net_target.q1_forward(obs, actions).flatten()  # type: ignore[arg-type]
+        # the features without gradient, as q1_forward (the critic's forward() enables it for its own extractor)
+        with th.no_grad():
+            features = self.q_net_target.extract_features(obs, self.q_net_target.features_extractor)
+        return min_over_critics(self.q_net_target, features, actions)
 
     def forward(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
         return self._predict(obs, deterministic=deterministic)
@@ -294,6 +345,12 @@ class CEMQPolicy(BasePolicy):
     def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
         # deterministic=True: the same observations give the same action, as for every other SB3 policy
         return self.cem_argmax(observation, self.q_net, deterministic)[0]
+
+
+def min_over_critics(q_net: ContinuousCritic, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
+    """:return: ``min_j Q_j(s, a)`` over the critic's networks, from the features of ``s``, shape (batch,)"""
+    inputs = th.cat([features, actions], dim=1)
+    return th.cat([critic(inputs) for critic in q_net.q_networks], dim=1).min(dim=1).values
 
 
 class ContinuousCnnPolicy(CEMQPolicy):
