@@ -108,9 +108,10 @@ class ProbedFQI(FQI):
             # every return lies in [min(0, r_min), max(0, r_max)] / (1 - gamma)
             low, high = min(0.0, float(data.rewards.min())), max(0.0, float(data.rewards.max()))
             targets.clamp_(low / (1 - self.gamma), high / (1 - self.gamma))
+        # Q_k(s, .) and Q_k(s, a) on the whole dataset, once: for advantage learning and for the Bellman errors
+        q_s = self._q(np.asarray(data.observations))
+        q_sa = q_s.gather(1, th.as_tensor(data.actions).long().reshape(-1, 1)).flatten()
         if self.advantage_learning:
-            q_s = self._q(np.asarray(data.observations))
-            q_sa = q_s.gather(1, th.as_tensor(data.actions).long().reshape(-1, 1)).flatten()
             targets -= self.advantage_learning * (q_s.max(dim=1).values - q_sa)
         if not hasattr(self, "records"):
             self.records = []
@@ -119,8 +120,7 @@ class ProbedFQI(FQI):
         q_probe = self._q(self._probe)
         greedy = q_probe.argmax(dim=1).numpy()
         first_of_round = len(data) != self._fitted_size
-        q_sa = self.policy.q_value(self._to_tensor(data.observations), th.as_tensor(data.actions).reshape(-1, 1))
-        errors = (q_sa.detach().reshape(-1) - targets).abs().numpy()
+        errors = (q_sa - targets).abs().numpy()
         record = dict(
             num_timesteps=self.num_timesteps,
             iteration=self._n_iterations,
