@@ -114,12 +114,12 @@ def convert_fqi_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     hyperparams = sampled_params.copy()
     hyperparams["gamma"] = 1 - hyperparams.pop("one_minus_gamma")
     net_arch = {"tiny": [64], "small": [64, 64], "medium": [256, 256]}[hyperparams.pop("net_arch")]
-    return {"policy_kwargs": {"net_arch": net_arch}, **hyperparams}
+    return {"policy_kwargs": {"net_arch": net_arch, "n_critics": hyperparams.pop("n_critics")}, **hyperparams}
 
 
 def sample_fqi_params(trial: "BaseTrial", n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
     """
-    Optuna sampler for FQI hyperparameters (same signature as the zoo's samplers): N, K, S and the regression.
+    Optuna sampler for FQI hyperparameters (same signature as the zoo's samplers): N, K, S, the regression and its damping.
 
     :param trial: the optuna trial
     :param n_actions: dimension of a continuous action space (0 for discrete), unused
@@ -138,7 +138,9 @@ def sample_fqi_params(trial: "BaseTrial", n_actions: int, n_envs: int, additiona
         "exploration_final_eps": trial.suggest_float("exploration_final_eps", 0.0, 0.2),
         "double_q": trial.suggest_categorical("double_q", [False, True]),
         "loss": trial.suggest_categorical("loss", ["huber", "mse"]),
+        "iterate_averaging": trial.suggest_categorical("iterate_averaging", [0.0, 0.3, 0.5]),
         "net_arch": trial.suggest_categorical("net_arch", ["tiny", "small", "medium"]),
+        "n_critics": trial.suggest_categorical("n_critics", [1, 2]),
     }
     trial.set_user_attr("gamma", 1 - sampled_params["one_minus_gamma"])
     return convert_fqi_params(sampled_params)

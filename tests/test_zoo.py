@@ -208,7 +208,9 @@ def test_sampler_builds_fqi():
         "exploration_final_eps": 0.05,
         "double_q": True,
         "loss": "mse",
+        "iterate_averaging": 0.3,
         "net_arch": "small",
+        "n_critics": 2,
     }
     trial = FixedTrial(params)
     kwargs = sample_fqi_params(trial, 0, 1, {})
@@ -216,8 +218,10 @@ def test_sampler_builds_fqi():
     assert trial.user_attrs["gamma"] == pytest.approx(0.99)
     model = FQI("MlpPolicy", "CartPole-v1", **kwargs, buffer_size=10, device="cpu")
     assert (model.n_iterations, model.gradient_steps, model.double_q, model.loss) == (5, 50, True, "mse")
+    assert model.iterate_averaging == 0.3
     assert model.gamma == pytest.approx(0.99)
     assert model.policy.net_arch == [64, 64]
+    assert model.policy.n_critics == 2
 
 
 def test_default_conf_file() -> None:
