@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The reference comparisons that docs/benchmarks.md quotes (benchmarks/reference/*.json), made with `sb3-course compare`.
 # One budget per env for all algorithms; the seeds reported (10...) are not the seeds the shipped hyperparameters
-# were tuned on (0-4 for REINFORCE, 0-5 for FQI on CartPole (reported on 20-29), 0 for FQI's Acrobot first guess, 0-2 for the tabular methods; the zoo's own entries for A2C / PPO / DQN / QR-DQN).
+# were tuned on (0-4 for REINFORCE, 0-5 and 20-29 for FQI on CartPole (reported on 20-29, then 30-39), 0 for FQI's Acrobot first guess, 0-2 for the tabular methods; the zoo's own entries for A2C / PPO / DQN / QR-DQN).
 # About an hour and a half of 2 cores. Resumable: run it again and the finished runs are reused.
 #   bash benchmarks/reference.sh [NAME ...]       # default: all of them
 set -euo pipefail
@@ -22,7 +22,7 @@ run() {
 
 mkdir -p benchmarks/reference
 names=("$@")
-[ ${#names[@]} -gt 0 ] || names=(cartpole_pg cartpole_value cartpole_report acrobot_pg acrobot_value frozenlake_tabular cliffwalking_tabular)
+[ ${#names[@]} -gt 0 ] || names=(cartpole_pg cartpole_value cartpole_report cartpole_report2 acrobot_pg acrobot_value frozenlake_tabular cliffwalking_tabular)
 for name in "${names[@]}"; do
     case $name in
     cartpole_pg) run "$name" --envs CartPole-v1 --algos reinforce a2c ppo --seed-list 10 11 12 13 14 15 16 17 18 19 \
@@ -30,7 +30,10 @@ for name in "${names[@]}"; do
     cartpole_value) run "$name" --envs CartPole-v1 --algos fqi dqn qrdqn --seed-list 10 11 12 13 14 15 16 17 18 19 \
         -n 50000 --eval-freq 5000 --eval-episodes 10 ;;
     cartpole_report) run "$name" --envs CartPole-v1 --algos fqi --seed-list 20 21 22 23 24 25 26 27 28 29 \
-        -n 50000 --eval-freq 2500 --eval-episodes 10 ;;  # FQI's entry of 2026-12-20, on seeds fixed before it was run
+        -n 50000 --eval-freq 2500 --eval-episodes 10 -params n_iterations:10 gradient_steps:100 \
+        "policy_kwargs:dict(net_arch=[64, 64], n_critics=2)" ;;  # FQI's first entry of 2026-12-20 (since replaced), on seeds fixed before it was run
+    cartpole_report2) run "$name" --envs CartPole-v1 --algos fqi --seed-list 30 31 32 33 34 35 36 37 38 39 \
+        -n 50000 --eval-freq 2500 --eval-episodes 10 ;;  # FQI's shipped entry (n_critics=3, K=20, S=50), on seeds fixed before it was run
     acrobot_pg) run "$name" --envs Acrobot-v1 --algos reinforce a2c ppo --seed-list 10 11 12 13 14 \
         -n 100000 --eval-freq 10000 --eval-episodes 10 ;;
     acrobot_value) run "$name" --envs Acrobot-v1 --algos fqi dqn qrdqn --seed-list 10 11 12 13 14 \

@@ -18,7 +18,7 @@ REFERENCE = ROOT / "benchmarks" / "reference"
 DOC = ROOT / "docs" / "benchmarks.md"
 BEGIN, END = "<!-- reference:begin (benchmarks/reference_doc.py) -->", "<!-- reference:end -->"
 OURS = {"reinforce", "fqi", "qlearning", "sarsa", "expected_sarsa"}
-ORDER = ["cartpole_pg", "cartpole_value", "cartpole_report", "acrobot_pg", "acrobot_value"]
+ORDER = ["cartpole_pg", "cartpole_value", "cartpole_report", "cartpole_report2", "acrobot_pg", "acrobot_value"]
 ORDER += ["frozenlake_tabular", "cliffwalking_tabular"]
 
 

@@ -5,13 +5,17 @@
 # then one timestep is one gradient step.
 
 # Tuned on seeds 0-5 (benchmarks/fqi_oscillation.py, greedy 10 episodes every 2.5k steps, 50k steps; docs/benchmarks.md,
-# "Why the iterates oscillate"). 2026-12-20: two Q-networks and their min (n_critics=2, Maxmin Q-learning) keep the
-# targets at the bound without damping: 6 of 6 reach mean >= 475 within 25k; with the learning rate decaying to 0
-# (lin_1e-3), 5 of 6 also stay >= 475 for the last 3 evaluations. Epsilon decays over 7.5k steps, as in the earlier
-# 25k entry (gamma 0.98, N=1000, K=10, S=100, tuned 2026-12-13 on seeds 0-4; on seeds 10-19, stable on 0 of 10).
-# Reported on seeds 20-29, fixed in advance (benchmarks/reference/cartpole_report.json, 2026-12-20): >= 475 within 25k
-# on 7 of 10, stable for the last 3 evaluations on 6 of 10 (the issue's bar: 9 and 9), final IQM 495.1.
-# Offline (20k gradient steps from zoo DQN buffers; tuning: DQN seeds 0-1, report: 10-14): final >= 475 on 4 of 5.
+# "Why the iterates oscillate"), then on seeds 20-29 (which had been the report seeds of the 2-network entry).
+# 2026-12-20: Q-networks and their min (n_critics, Maxmin Q-learning) keep the targets at the bound without damping;
+# with the learning rate decaying to 0 (lin_1e-3), 6 of 6 reach mean >= 475 within 25k and 5 of 6 stay >= 475 for the
+# last 3 evaluations (seeds 0-5). Reported on seeds 20-29 with n_critics=2, K=10, S=100: 7 of 10 and 6 of 10; the
+# misses (the worst: a greedy policy letting the cart drift off the track) were the tuning seeds of the next step:
+# n_critics=3 and K=20, S=50 (the same gradient steps, twice the Bellman backups) gave 5 of 5 within 25k and 5 of 5
+# stable on seeds 22, 24, 25, 26, 28 (zoo runs, docs/benchmarks.md). Epsilon decays over 7.5k steps; gamma 0.98, N=1000.
+# Report seeds 30-39, fixed before the run (benchmarks/reference/cartpole_report2.json, 2026-12-20): >= 475 within
+# 25k on 10 of 10, stable for the last 3 evaluations on 10 of 10 (the issue's bar: 9 and 9), final IQM 500.0.
+# Offline (20k gradient steps from zoo DQN buffers; tuning: DQN seeds 0-1, report: 10-14): this entry's S=50 lets the
+# targets diverge on 3 of the 7 datasets (final >= 475 on 4 of the 5 report datasets, 0 of 2 tuning ones).
 CartPole-v1:
   n_timesteps: !!float 5e4
   policy: 'MlpPolicy'
@@ -19,12 +23,12 @@ CartPole-v1:
   batch_size: 256
   buffer_size: 100000
   train_freq: 1000
-  n_iterations: 10
-  gradient_steps: 100
+  n_iterations: 20
+  gradient_steps: 50
   gamma: 0.98
   exploration_fraction: 0.15
   exploration_final_eps: 0.05
-  policy_kwargs: "dict(net_arch=[64, 64], n_critics=2)"
+  policy_kwargs: "dict(net_arch=[64, 64], n_critics=3)"
 
 # Not tuned: a first guess (the CartPole-v1 recipe, longer), checked on seed 0 only (2026-12-13: -66.1, -63.2, -65.5
 # at 80k-100k). Reported on seeds 10-14, fixed in advance, against the zoo's DQN and QR-DQN at 100k steps
