@@ -15,7 +15,8 @@
 # Report seeds 30-39, fixed before the run (benchmarks/reference/cartpole_report2.json, 2026-12-20): >= 475 within
 # 25k on 10 of 10, stable for the last 3 evaluations on 10 of 10 (the issue's bar: 9 and 9), final IQM 500.0.
 # Offline (20k gradient steps from zoo DQN buffers; tuning: DQN seeds 0-1, report: 10-14): this entry's S=50 lets the
-# targets diverge on 3 of the 7 datasets (final >= 475 on 4 of the 5 report datasets, 0 of 2 tuning ones).
+# targets diverge on 3 of the 7 datasets (final >= 475 on 0 of 2 tuning, 4 of 5 report datasets); with
+# `-params gradient_steps:100` (the S of the 2-network entry) the final model scores >= 475 on 2 of 2 and 5 of 5.
 CartPole-v1:
   n_timesteps: !!float 5e4
   policy: 'MlpPolicy'
