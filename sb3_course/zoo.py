@@ -114,7 +114,7 @@ def convert_fqi_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     hyperparams = sampled_params.copy()
     hyperparams["gamma"] = 1 - hyperparams.pop("one_minus_gamma")
     net_arch = {"tiny": [64], "small": [64, 64], "medium": [256, 256]}[hyperparams.pop("net_arch")]
-    return {"policy_kwargs": {"net_arch": net_arch, "n_critics": hyperparams.pop("n_critics")}, **hyperparams}
+    return {"policy_kwargs": {"net_arch": net_arch, "n_critics": hyperparams.pop("n_critics", 1)}, **hyperparams}
 
 
 def sample_fqi_params(trial: "BaseTrial", n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
@@ -140,7 +140,7 @@ def sample_fqi_params(trial: "BaseTrial", n_actions: int, n_envs: int, additiona
         "loss": trial.suggest_categorical("loss", ["huber", "mse"]),
         "iterate_averaging": trial.suggest_categorical("iterate_averaging", [0.0, 0.3, 0.5]),
         "net_arch": trial.suggest_categorical("net_arch", ["tiny", "small", "medium"]),
-        "n_critics": trial.suggest_categorical("n_critics", [1, 2]),
+        "n_critics": trial.suggest_categorical("n_critics", [1, 2, 3]),
     }
     trial.set_user_attr("gamma", 1 - sampled_params["one_minus_gamma"])
     return convert_fqi_params(sampled_params)

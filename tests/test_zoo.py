@@ -222,6 +222,9 @@ def test_sampler_builds_fqi():
     assert model.gamma == pytest.approx(0.99)
     assert model.policy.net_arch == [64, 64]
     assert model.policy.n_critics == 2
+    # a trial of a study made before n_critics was sampled still converts
+    old = {key: value for key, value in params.items() if key not in ("n_critics", "iterate_averaging")}
+    assert convert_fqi_params(old)["policy_kwargs"] == {"net_arch": [64, 64], "n_critics": 1}
 
 
 def test_default_conf_file() -> None:
