@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 # the CPU wheel of torch: an unpinned torch pulls a multi-GB CUDA build
 TORCH_PIN ?= torch==2.13.0
 
-.PHONY: train test lint type format clean
+.PHONY: train test fuzz lint type format clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -27,6 +27,10 @@ train: $(VENV)/.installed
 # the whole check: lint, format, types, then the suite (CI runs exactly this)
 test: lint type
 	$(BIN)/python -m pytest -n 2 tests
+
+# the property-based tests with many more generated examples (Hypothesis profile `fuzz`, see tests/conftest.py)
+fuzz: $(VENV)/.installed-test
+	HYPOTHESIS_PROFILE=fuzz $(BIN)/python -m pytest -n 2 -m hypothesis tests --hypothesis-show-statistics
 
 lint: $(VENV)/.installed-test
 	$(BIN)/ruff check .

@@ -4,7 +4,8 @@
 Each subcommand takes the zoo's own arguments and runs the zoo's own code, e.g.
 ``sb3-course train --algo reinforce --env CartPole-v1`` is ``python -m rl_zoo3.train ...`` plus our algorithms,
 with ``--conf-file`` defaulting to our ``hyperparams/<algo>.yml`` for our algorithms. The inputs are checked before
-the zoo makes an env (sb3_course.cli_checks), and a user error is one line, exit status 2 (sb3_course.cli_errors).
+the zoo makes an env (sb3_course.cli_checks, cli_options, cli_files), and a user error is one line, exit status 2
+(sb3_course.cli_errors).
 To add a subcommand, write a ``run(prog, argv)`` function and add one line to ``COMMANDS``.
 """
 
@@ -19,15 +20,11 @@ from dataclasses import dataclass
 from functools import partial
 from typing import Any, NoReturn
 
-from sb3_course.cli_checks import (
-    check_dataset_id,
-    check_saved_by,
-    check_trained_agent,
-    checked_hyperparameters,
-    checked_loading,
-    model_file,
-)
+from sb3_course.cli_checks import checked_hyperparameters
 from sb3_course.cli_errors import TRACEBACK_OPTION, one_line_usage_errors, pop_traceback, reported_errors, usage_error
+from sb3_course.cli_files import check_dataset_id, check_saved_by, check_trained_agent, checked_loading, model_file
+from sb3_course.cli_options import checked_options
+from sb3_course.eval_limit import bounded_evaluation
 from sb3_course.zoo import OFF_POLICY, OUR_ALGOS, default_conf_file, patched, register_with_zoo
 
 
@@ -145,7 +142,12 @@ def _train(prog: str, argv: list[str]) -> None:
     # Our addition for -optimize: `--seeds-per-trial K` (see sb3_course.tuning)
     seeds_per_trial, argv = _pop_seeds_per_trial(prog, _with_allow_pickle(prog, argv))
     check_trained_agent(_peek_args(argv).algo, _peek_args(argv).trained_agent)
-    with safe_training(prog, argv) as argv, _zoo_argv(prog, _with_default_conf(argv)), tuning_experiments(seeds_per_trial):
+    with (
+        bounded_evaluation(prog, argv) as argv,
+        safe_training(prog, argv) as argv,
+        _zoo_argv(prog, _with_default_conf(argv)),
+        tuning_experiments(seeds_per_trial),
+    ):
         try:
             train()
         except TuningOptionError as error:
@@ -155,13 +157,13 @@ def _train(prog: str, argv: list[str]) -> None:
 def _enjoy(prog: str, argv: list[str]) -> None:
     from rl_zoo3.enjoy import enjoy
 
-    with checked_loading(_peek_args(argv).algo, argv) as argv, _zoo_argv(prog, argv):
+    with bounded_evaluation(prog, argv) as argv, checked_loading(_peek_args(argv).algo, argv) as argv, _zoo_argv(prog, argv):
         enjoy()
 
 
 def _record_video(prog: str, argv: list[str]) -> None:
     # rl_zoo3.record_video is a script (all its code is under `if __name__ == "__main__"`)
-    with checked_loading(_peek_args(argv).algo, argv) as argv, _zoo_argv(prog, argv):
+    with bounded_evaluation(prog, argv) as argv, checked_loading(_peek_args(argv).algo, argv) as argv, _zoo_argv(prog, argv):
         runpy.run_module("rl_zoo3.record_video", run_name="__main__", alter_sys=False)
 
 
@@ -208,17 +210,20 @@ def _plot_train(prog: str, argv: list[str]) -> None:
 
 
 def _all_plots(prog: str, argv: list[str]) -> None:
-    from rl_zoo3.plots import all_plots
+    # the zoo's, right with one run and with one evaluation episode (sb3_course.plots)
+    from sb3_course.plots import all_plots
 
     with _zoo_argv(prog, argv):
         all_plots()
 
 
 def _plot_from_file(prog: str, argv: list[str]) -> None:
-    from rl_zoo3.plots import plot_from_file
+    # the zoo's, which also plots a single run, its pickles read safely unless --trust-pickle (sb3_course.plots)
+    from sb3_course.plots import plot_from_file
 
-    with _zoo_argv(prog, argv):
-        plot_from_file()
+    zoo_argv = [arg for arg in argv if arg != "--trust-pickle"]
+    with _zoo_argv(prog, zoo_argv):
+        plot_from_file(trust_pickle=zoo_argv != argv)
 
 
 def _collect(prog: str, argv: list[str]) -> None:
@@ -286,7 +291,10 @@ COMMANDS: dict[str, Command] = {
     "record-video": Command(_record_video, "record a video of a trained agent (rl_zoo3.record_video, --trust-pickle too)"),
     "plot-train": Command(_plot_train, "plot training curves (rl_zoo3.plots.plot_train, plus -o/--output FILE to save)"),
     "all-plots": Command(_all_plots, "plot evaluation results and print a table (rl_zoo3.plots.all_plots)"),
-    "plot-from-file": Command(_plot_from_file, "plot post-processed results (rl_zoo3.plots.plot_from_file)"),
+    "plot-from-file": Command(
+        _plot_from_file,
+        "plot post-processed results (rl_zoo3.plots.plot_from_file; its pickles read safely unless --trust-pickle)",
+    ),
     "collect": Command(_collect, "record a local Minari dataset with a saved model or random actions (for offline FQI)"),
     "convert-buffer": Command(_convert_buffer, "turn a replay buffer .pkl you trust into a Minari dataset (un-pickles it)"),
     "compare": Command(_compare, "train algorithms over seeds and envs, report IQMs with bootstrap CIs (rliable)"),
@@ -344,5 +352,5 @@ def main(argv: Sequence[str] | None = None) -> None:
             parser.error(f"unknown command {args[0]!r}, choose from: {', '.join(COMMANDS)}")
         _use_headless_matplotlib()
         register_with_zoo()
-        with reported_errors(f"{prog} {name}", show_traceback), checked_hyperparameters():
+        with reported_errors(f"{prog} {name}", show_traceback), checked_hyperparameters(), checked_options(name):
             COMMANDS[name].run(f"{prog} {name}", args[1:])

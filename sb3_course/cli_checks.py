@@ -1,17 +1,18 @@
 """
-What ``sb3-course`` checks before the zoo builds an env or takes a step, so that a mistake is reported in one line
-(:mod:`sb3_course.cli_errors`) rather than deep inside a library: the hyperparameters of ``train`` (an unknown key
-lists the algorithm's valid ones), its conf file, the model zips of ``train -i`` / ``enjoy`` / ``record-video`` /
-``collect --model`` (whether ``--algo``'s algorithm saved them), and dataset ids. Each check raises a ``ValueError``.
+What ``sb3-course train`` checks of its hyperparameters and conf file before any env or step, so that a mistake is one
+line (:mod:`sb3_course.cli_errors`): an unknown key lists the valid ones; the ranges of the keys with one meaning
+everywhere (:data:`VALUE_RANGES`); ``policy_kwargs``' keywords and layer sizes. Each check raises a ``ValueError``.
 """
 
 import importlib
+import importlib.util
 import inspect
+import math
+import numbers
 import types
 import typing
-import warnings
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager, suppress
+from contextlib import contextmanager
 from difflib import get_close_matches
 from pathlib import Path
 from typing import Any
@@ -19,7 +20,7 @@ from typing import Any
 import yaml
 
 from sb3_course.cli_errors import one_line
-from sb3_course.zoo import OFF_POLICY, patched
+from sb3_course.zoo import patched
 
 # The keys of a yml entry that rl_zoo3's ExperimentManager takes for itself before the rest goes to the algorithm's
 # constructor (read_hyperparameters, _preprocess_hyperparams, _preprocess_normalization, _preprocess_action_noise).
@@ -46,6 +47,62 @@ SCHEDULE_KEYS = ("learning_rate", "clip_range", "clip_range_vf", "delta_std")
 # strings the zoo eval()s (in rl_zoo3.exp_manager) and dotted names it imports
 EVALUATED_KEYS = ("policy_kwargs", "replay_buffer_class", "replay_buffer_kwargs", "monitor_kwargs", "normalize")
 IMPORTED_KEYS = ("env_wrapper", "vec_env_wrapper", "callback")
+
+
+def _is_integer(value: Any) -> bool:
+    """:return: whether ``value`` is an integer (Python's or numpy's; a bool is not one here)"""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def _is_number(value: Any) -> bool:
+    """:return: whether ``value`` is a finite real number (Python's or numpy's; a bool is not one here)"""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _is_train_freq(value: Any) -> bool:
+    """:return: whether SB3's off-policy algorithms take ``value`` as ``train_freq``: N or (N, "step" / "episode")"""
+    if isinstance(value, list | tuple):
+        return len(value) == 2 and _is_integer(value[0]) and value[0] >= 1 and value[1] in ("step", "episode")
+    return _is_integer(value) and value >= 1
+
+
+def _in_unit(value: Any) -> bool:
+    return _is_number(value) and 0 <= value <= 1
+
+
+_UNIT = ("a number in [0, 1]", _in_unit)
+_POSITIVE_INTEGER = ("an integer >= 1", lambda value: _is_integer(value) and value >= 1)
+# Values with one meaning wherever they are keys (the zoo's own, SB3's, sb3-contrib's and our algorithms'): what is
+# accepted and its test, on every value but a string (checked as such) or a callable (a .py conf's schedule).
+VALUE_RANGES: dict[str, tuple[str, Callable[[Any], bool]]] = {
+    "n_envs": _POSITIVE_INTEGER,
+    "n_timesteps": ("a number >= 1", lambda value: _is_number(value) and value >= 1),
+    "frame_stack": ("None or an integer >= 1", lambda value: value is None or (_is_integer(value) and value >= 1)),
+    "noise_std": ("None or a number >= 0", lambda value: value is None or (_is_number(value) and value >= 0)),
+    "gamma": _UNIT,
+    "gae_lambda": _UNIT,
+    "tau": _UNIT,
+    "exploration_fraction": _UNIT,
+    "exploration_initial_eps": _UNIT,
+    "exploration_final_eps": _UNIT,
+    "learning_rate": ("a finite number > 0 or a schedule 'lin_<initial value > 0>'",
+                      lambda value: _is_number(value) and value > 0),
+    "n_steps": _POSITIVE_INTEGER,
+    "batch_size": _POSITIVE_INTEGER,
+    "buffer_size": _POSITIVE_INTEGER,
+    "n_epochs": _POSITIVE_INTEGER,
+    "target_update_interval": _POSITIVE_INTEGER,
+    "learning_starts": ("an integer >= 0", lambda value: _is_integer(value) and value >= 0),
+    "gradient_steps": ("an integer >= 1, or -1 (as many as the steps collected)",
+                       lambda value: _is_integer(value) and (value >= 1 or value == -1)),
+    "train_freq": ("an integer >= 1 or a pair [N >= 1, 'step' or 'episode']", _is_train_freq),
+}  # fmt: skip
+# the zoo's action noise: a noise_type containing one of these (rl_zoo3's _preprocess_action_noise)
+NOISE_TYPES = ("normal", "ornstein-uhlenbeck")
+# the keys of net_arch as a dict: the actor's, the critic's of on-policy and off-policy algorithms
+NET_ARCH_KEYS = ("pi", "vf", "qf")
+# what a policy's constructor gets from the algorithm, not from policy_kwargs
+POLICY_SET = ("self", "observation_space", "action_space", "lr_schedule")
 
 
 def valid_keys(algo_class: type) -> list[str]:
@@ -145,6 +202,89 @@ def check_hyperparameters(algo: str, algo_class: type, hyperparams: dict[str, An
     for key, value in hyperparams.items():
         kind = ZOO_KEYS[key] if key in ZOO_KEYS else _expected_type(annotations.get(key))
         _check_value(key, value, kind, origin(key))
+    noise_type = hyperparams.get("noise_type")
+    if noise_type is not None and (not isinstance(noise_type, str) or not any(name in noise_type for name in NOISE_TYPES)):
+        raise ValueError(f"Invalid noise_type={noise_type!r} (from {origin('noise_type')}): expected None or "
+                         f"{' or '.join(map(repr, NOISE_TYPES))}")  # fmt: skip
+    if noise_type is not None and "noise_std" not in hyperparams:
+        raise ValueError(f"Missing hyperparameter 'noise_std' for noise_type={noise_type!r} (from {origin('noise_type')})")
+    if "policy_kwargs" in hyperparams:
+        _check_policy_kwargs(algo, algo_class, hyperparams, origin("policy_kwargs"))
+
+
+def _net_arch_error(net_arch: Any) -> str | None:
+    """:return: what is wrong with a ``net_arch`` (None when SB3's and our policies take it)"""
+    layers = "a list of layer sizes, integers >= 1 (e.g. [64, 64])"
+    if net_arch is None:
+        return None
+    if isinstance(net_arch, list) and len(net_arch) == 1 and isinstance(net_arch[0], dict):
+        net_arch = net_arch[0]  # SB3 < 1.8's form, which SB3 still converts
+    if isinstance(net_arch, dict):
+        for name, sizes in net_arch.items():
+            if name not in NET_ARCH_KEYS:
+                return f"its key {name!r} is none of {', '.join(map(repr, NET_ARCH_KEYS))}"
+            if not isinstance(sizes, list) or not all(_is_integer(size) and size >= 1 for size in sizes):
+                return f"its {name}={sizes!r} is not {layers}"
+        return None
+    if isinstance(net_arch, list) and all(_is_integer(size) and size >= 1 for size in net_arch):
+        return None
+    return f"expected {layers}, or a dict of such lists by network, e.g. dict(pi=[64], vf=[64])"
+
+
+def _keywords(cls: type) -> set[str] | None:
+    """:return: the keywords ``cls(...)`` takes, through the ``**kwargs`` its ``__init__`` passes to its bases (None: any)"""
+    names: set[str] = set()
+    variadic = (inspect.Parameter.VAR_POSITIONAL, inspect.Parameter.VAR_KEYWORD)
+    for klass in cls.__mro__:
+        if "__init__" in vars(klass):
+            parameters = inspect.signature(vars(klass)["__init__"]).parameters.values()
+            names |= {parameter.name for parameter in parameters if parameter.kind not in variadic}
+            if all(parameter.kind is not inspect.Parameter.VAR_KEYWORD for parameter in parameters):
+                return names - {"self"}
+    return None
+
+
+def _check_policy_kwargs(algo: str, algo_class: type, hyperparams: dict[str, Any], where: str) -> None:
+    """
+    Check ``policy_kwargs`` (a dict, or the string the zoo evaluates): the policy's keywords, ``net_arch``'s layer
+    sizes, ``activation_fn`` a torch module class.
+    """
+    import rl_zoo3.exp_manager
+    from torch import nn
+
+    from sb3_course.common.safe_load import policy_classes
+
+    value = hyperparams["policy_kwargs"]
+    # (a string that does not evaluate is refused by _check_value first)
+    policy_kwargs = eval(value, vars(rl_zoo3.exp_manager)) if isinstance(value, str) else value
+    if policy_kwargs is None:
+        return
+    if not isinstance(policy_kwargs, dict) or not all(isinstance(name, str) for name in policy_kwargs):
+        raise ValueError(f"Invalid policy_kwargs={value!r} (from {where}): expected a dict of keyword arguments, "
+                         "e.g. dict(net_arch=[64, 64]), or a string of one")  # fmt: skip
+    why = _net_arch_error(policy_kwargs.get("net_arch"))
+    if why is not None:
+        raise ValueError(f"Invalid policy_kwargs net_arch={policy_kwargs['net_arch']!r} (from {where}): {why}")
+    activation_fn = policy_kwargs.get("activation_fn")
+    if activation_fn is not None and not (isinstance(activation_fn, type) and issubclass(activation_fn, nn.Module)):
+        raise ValueError(f"Invalid policy_kwargs activation_fn={activation_fn!r} (from {where}): expected a torch "
+                         "module class, e.g. nn.ReLU")  # fmt: skip
+    policy = hyperparams.get("policy")
+    if not isinstance(policy, str) or policy not in getattr(algo_class, "policy_aliases", {}):
+        return  # a policy class of the user's: its keywords are its own
+    # the algorithm's policies: the one named and those it may build for other spaces (FQI's CEM policy for Box)
+    keywords = [_keywords(cls) for cls in policy_classes(algo_class)]
+    if any(names is None for names in keywords):
+        return
+    valid = sorted(set().union(*keywords) - set(POLICY_SET))  # type: ignore[arg-type]
+    unknown = [name for name in policy_kwargs if name not in valid]
+    if unknown:
+        close = {name: match[0] for name in unknown if (match := get_close_matches(name, valid, 1))}
+        hint = " or ".join(f"{match!r}" + (f" for {name!r}" if len(unknown) > 1 else "") for name, match in close.items())
+        raise ValueError(
+            f"Unknown policy_kwargs key{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} for {policy} of "
+            f"--algo {algo} (from {where}){f': did you mean {hint}?' if hint else ''} Valid keys: {', '.join(valid)}"
+        )
 
 
 def _is_schedule(value: str) -> bool:
@@ -170,10 +310,16 @@ def _check_value(key: str, value: Any, kind: str | None, where: str) -> None:
     :param kind: what the key's type accepts when it is a number type (``"an integer"``...), else None
     :param where: where the key comes from
     """
+    if not isinstance(value, str) and not callable(value) and key in VALUE_RANGES:
+        accepted, test = VALUE_RANGES[key]
+        if not test(value):
+            raise ValueError(f"Invalid {key}={value!r} (from {where}): expected {accepted}")
     if isinstance(value, str) and key in SCHEDULE_KEYS:
         if not _is_schedule(value):
             raise ValueError(f"Invalid {key}={value!r} (from {where}): expected a number or a linear schedule "
                              f"'lin_<initial value>', e.g. 'lin_0.001'{_string_number_hint(value)}")  # fmt: skip
+        if key in VALUE_RANGES and not VALUE_RANGES[key][1](float(value.partition("_")[2])):
+            raise ValueError(f"Invalid {key}={value!r} (from {where}): expected {VALUE_RANGES[key][0]}")
     elif isinstance(value, str) and kind is not None:
         raise ValueError(f"Invalid {key}={value!r} (from {where}): expected {kind}{_string_number_hint(value)}")
     elif isinstance(value, str) and key in EVALUATED_KEYS:
@@ -187,15 +333,26 @@ def _check_value(key: str, value: Any, kind: str | None, where: str) -> None:
         _check_imported(key, value, where)
 
 
+def importable(module: str) -> bool:
+    """:return: whether ``import module`` finds it (without importing it, but for its parent packages)"""
+    try:
+        return importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):  # a parent package missing, an empty or relative name
+        return False
+
+
 def conf_entry(config: str, env_id: str, is_atari: bool) -> str | None:
     """
     Check a yml conf file as the zoo reads it (``ExperimentManager.read_hyperparameters``).
 
-    :param config: the ``--conf-file`` (a ``.py`` file or a module: not checked)
+    :param config: the ``--conf-file`` (a ``.py`` file or a module: only whether the module can be imported)
     :param env_id: the ``--env``
     :param is_atari: whether the zoo takes it for an Atari env (then it falls back on the ``atari`` entry)
     :return: the entry the zoo will use (None for a conf that is not yml)
     """
+    if not config.endswith((".yml", ".yaml", ".py")) and not importable(config):
+        raise ValueError(f"Invalid --conf-file {config!r}: neither a .yml / .py file nor a Python module that can be "
+                         "imported (a module is named as in an import, e.g. my_package.hyperparams)")  # fmt: skip
     if not config.endswith((".yml", ".yaml")):
         return None
     if not Path(config).is_file():
@@ -240,111 +397,3 @@ def checked_hyperparameters() -> Iterator[None]:
 
     with patched(ExperimentManager, "read_hyperparameters", read_checked):
         yield
-
-
-def model_file(path: str | Path, option: str) -> Path:
-    """
-    :param path: a model zip, ``.zip`` may be left out (as SB3's ``load`` allows)
-    :param option: the option that gave it, for the message
-    :return: the path of the file
-    :raises ValueError: when there is no such file
-    """
-    path = Path(path)
-    if not path.is_file() and Path(f"{path}.zip").is_file():
-        path = Path(f"{path}.zip")
-    if not path.is_file():
-        raise ValueError(f"Invalid {option} {str(path)!r}: no such file")
-    return path
-
-
-def check_saved_by(path: str | Path, algo: str, algo_class: type) -> None:
-    """
-    Check that a model zip was saved by ``--algo``'s algorithm, from its plain-JSON fields (nothing un-pickled).
-
-    :param path: the zip (an absent file or an unknown policy class is left to the loader)
-    :param algo: the ``--algo`` name
-    :param algo_class: its class
-    :raises ValueError: naming both algorithms when the zip's policy is another algorithm's
-    """
-    from rl_zoo3.utils import ALGOS
-
-    from sb3_course.common.safe_load import UnsafeFileError, policy_classes, read_data, saved_class
-
-    if not Path(path).is_file():
-        return
-    entry = read_data(path).get("policy_class")
-    savers = []
-    for name, cls in {**ALGOS, algo: algo_class}.items():
-        with suppress(UnsafeFileError):
-            saved_class(Path(path), "policy_class", entry, policy_classes(cls))
-            savers.append(name)
-    if savers and algo not in savers:
-        by = " or ".join(f"{ALGOS[name].__name__} (--algo {name})" for name in savers)
-        raise ValueError(f"{str(path)!r} was saved by {by}, not by {algo_class.__name__} (--algo {algo})")
-
-
-def check_trained_agent(algo: str | None, trained_agent: str | None) -> None:
-    """The zoo's ``train -i/--trained-agent`` check, naming the file: a ``.zip`` that exists, of ``--algo``."""
-    from rl_zoo3.utils import ALGOS
-
-    if not trained_agent:
-        return
-    if not trained_agent.endswith(".zip") or not Path(trained_agent).is_file():
-        raise ValueError(f"Invalid -i/--trained-agent {trained_agent!r}: expected an existing .zip file "
-                         f"({'no such file' if trained_agent.endswith('.zip') else 'not a .zip'})")  # fmt: skip
-    if algo in ALGOS:
-        check_saved_by(trained_agent, algo, ALGOS[algo])
-
-
-def check_dataset_id(dataset_id: str, option: str = "--dataset-id") -> None:
-    """:raises ValueError: unless ``dataset_id`` is a Minari id with its version, ``(namespace/)name-vN``"""
-    from minari.dataset.minari_dataset import DATASET_ID_RE
-
-    match = DATASET_ID_RE.fullmatch(dataset_id)
-    if match is None or match.group("version") is None:
-        # (Minari's own parse_dataset_id fails on a missing version with a TypeError)
-        why = "its version -vN is missing" if match is not None else "not of that form (a namespace has 2+ characters)"
-        raise ValueError(f"Invalid {option} {dataset_id!r}: expected a Minari dataset id (namespace/)name-vN, "
-                         f"e.g. cartpole/dqn-v0; {why}")  # fmt: skip
-
-
-@contextmanager
-def checked_loading(algo: str | None, argv: list[str]) -> Iterator[list[str]]:
-    """
-    Load the zip of the zoo's enjoy / record_video checked: saved by ``--algo``'s algorithm, with
-    ``sb3_course.safe_load`` unless our ``--trust-pickle`` is given (removed from the zoo's arguments, which this
-    gives), and for our off-policy algorithms with ``buffer_size=1``, as the zoo does for its own hard-coded
-    ``off_policy_algos``.
-
-    :param algo: the ``--algo``
-    :param argv: the zoo enjoy / record_video arguments
-    """
-    from rl_zoo3.utils import ALGOS
-
-    from sb3_course.common.safe_load import UnsafeFileError, safe_load
-
-    zoo_argv = [arg for arg in argv if arg != "--trust-pickle"]
-    if algo not in ALGOS:
-        yield zoo_argv
-        return
-    algo_class, trust = ALGOS[algo], zoo_argv != argv
-    small_buffer = {"buffer_size": 1} if algo in OFF_POLICY else {}
-
-    class _CheckedLoad(algo_class):  # type: ignore[misc,valid-type]
-        @classmethod
-        def load(cls, path: Any, env: Any = None, device: Any = "auto", custom_objects: Any = None, **kwargs: Any) -> Any:
-            check_saved_by(path, str(algo), algo_class)
-            kwargs = {**small_buffer, **kwargs}
-            if trust:
-                return algo_class.load(path, env, device, custom_objects, **kwargs)
-            with warnings.catch_warnings():
-                warnings.filterwarnings("ignore", message=".* only as a pickle")  # train_freq...: it only acts
-                return safe_load(path, env, device, algo_class, custom_objects, **kwargs)
-
-    ALGOS[algo] = _CheckedLoad
-    try:
-        yield zoo_argv
-    except UnsafeFileError as error:
-        raise UnsafeFileError(f"{error} (--trust-pickle to un-pickle it)") from error
-    finally:
-        ALGOS[algo] = algo_class

@@ -12,6 +12,9 @@ run instead of starting a new one.
   ``model.zip`` (no new ``env_N+1`` folder: the monitor files and ``evaluations.npz`` are appended to) and the
   tensorboard run. As in SB3, ``-n N`` is the number of additional steps (the schedules then stretch over the old
   steps plus N); without ``-n``, the steps the zip still has to do (a run stopped early finishes its plan).
+* ``-i model.zip`` (with or without ``--resume``) reads what it continues without running anything: the zip with
+  ``sb3_course.safe_load``, the ``replay_buffer.pkl`` and ``vecnormalize.pkl`` beside it with a restricted unpickler
+  (:mod:`sb3_course.common.safe_files`); ``--trust-pickle`` loads them with the zoo's own loads, which un-pickle them.
 """
 
 import argparse
@@ -28,15 +31,17 @@ import numpy as np
 from sb3_course.common.interrupt import atomic_path, close_callbacks, walk_callbacks
 from sb3_course.zoo import patched
 
-__all__ = ["RESUME_HELP", "safe_training"]
+__all__ = ["RESUME_HELP", "TRUST_PICKLE", "safe_training"]
 
-
+TRUST_PICKLE = "--trust-pickle"
 RESUME_HELP = """
 {prog} also takes:
   --resume              with -i MODEL.zip: continue that run (num_timesteps, learning-rate and exploration schedules,
                         the replay_buffer.pkl beside it) and log into its folder instead of a new one; -n N then means
-                        N more steps (default: the steps it has left). The replay_buffer.pkl is un-pickled, which runs
-                        code: resume only from your own folders"""
+                        N more steps (default: the steps it has left)
+  --trust-pickle        with -i MODEL.zip: load it, its replay_buffer.pkl and vecnormalize.pkl with the zoo's loads,
+                        which un-pickle them (running what they hold); by default they are read without un-pickling
+                        anything, and a file that needs it is refused"""
 
 
 def _atomic(save: Callable[..., Any], suffix: str | None) -> Callable[..., Any]:
@@ -161,6 +166,27 @@ def _resuming_load(zoo_load: Callable[..., Any]) -> Callable[..., Any]:
     return _load_pretrained_agent
 
 
+def _safe_pretrained_load(zoo_load: Callable[..., Any]) -> Callable[..., Any]:
+    """``ExperimentManager._load_pretrained_agent`` loading the ``-i`` zip with ``safe_load`` (nothing un-pickled)."""
+    import rl_zoo3.exp_manager
+    from rl_zoo3.utils import ALGOS
+
+    from sb3_course.common.safe_load import safe_load
+
+    def _load_pretrained_agent(self: Any, hyperparams: dict[str, Any], env: Any) -> Any:
+        algo_class = ALGOS[self.algo]
+
+        class _SafeLoad(algo_class):  # type: ignore[misc,valid-type]
+            @classmethod
+            def load(cls, path: Any, env: Any = None, device: Any = "auto", custom_objects: Any = None, **kwargs: Any) -> Any:
+                return safe_load(path, env, device, algo_class, custom_objects, **kwargs)
+
+        with patched(rl_zoo3.exp_manager, "ALGOS", {**ALGOS, self.algo: _SafeLoad}):
+            return zoo_load(self, hyperparams, env)
+
+    return _load_pretrained_agent
+
+
 def _in_model_folder(zoo_init: Callable[..., None]) -> Callable[..., None]:
     """``ExperimentManager.__init__`` logging into the folder of the model it continues (not a new ``env_N+1``)."""
 
@@ -195,15 +221,26 @@ def safe_training(prog: str, argv: list[str]) -> Iterator[list[str]]:
     :return: (as the ``with`` target) the arguments for the zoo, without ``--resume``
     """
     from rl_zoo3.exp_manager import ExperimentManager
+    from stable_baselines3.common import off_policy_algorithm
     from stable_baselines3.common.base_class import BaseAlgorithm
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
     from stable_baselines3.common.vec_env import VecNormalize
 
-    resume, zoo_argv = "--resume" in argv, [arg for arg in argv if arg != "--resume"]
+    from sb3_course.common import safe_files
+    from sb3_course.common.safe_load import UnsafeFileError
+
+    resume, trust = "--resume" in argv, TRUST_PICKLE in argv
+    zoo_argv = [arg for arg in argv if arg not in ("--resume", TRUST_PICKLE)]
     if resume:
         _check_resume(zoo_argv)
     with ExitStack() as stack:
+        if not trust:
+            # what -i continues: its zip, and the replay_buffer.pkl (load_replay_buffer) and vecnormalize.pkl beside it
+            stack.enter_context(patched(VecNormalize, "load", staticmethod(safe_files.load_vec_normalize)))
+            stack.enter_context(patched(off_policy_algorithm, "load_from_pkl", safe_files.load_replay_buffer_pkl))
+            safe_pretrained = _safe_pretrained_load(ExperimentManager._load_pretrained_agent)
+            stack.enter_context(patched(ExperimentManager, "_load_pretrained_agent", safe_pretrained))
         for owner, name, suffix in (
             (BaseAlgorithm, "save", "zip"),
             (OffPolicyAlgorithm, "save_replay_buffer", "pkl"),
@@ -218,6 +255,10 @@ def safe_training(prog: str, argv: list[str]) -> Iterator[list[str]]:
             stack.enter_context(patched(Monitor, "__init__", _appending_monitor(Monitor.__init__)))
         try:
             yield zoo_argv
+        except UnsafeFileError as error:
+            raise UnsafeFileError(
+                f"{error} ({TRUST_PICKLE} to load it with the zoo's loads, running what it holds)"
+            ) from error
         except SystemExit:
             if "-h" in argv or "--help" in argv:  # after the zoo's help, ours
                 print(RESUME_HELP.format(prog=prog))

@@ -9,18 +9,21 @@ sharing one study (``--storage`` journal file or database URL, ``--study-name``)
 - with ``--storage``, each trial's sampler is seeded from ``--seed`` and the trial number, so that workers started
   with the same ``--seed`` do not propose the same parameters;
 - with a database URL, Optuna's tables are created with retries: workers starting together on an empty database
-  otherwise fail on each other's ``CREATE TABLE``.
+  otherwise fail on each other's ``CREATE TABLE``;
+- ``--storage`` is checked before any env is made (:func:`storage_url`): a journal file, or a database URL whose
+  driver is installed; a PostgreSQL URL uses whichever of psycopg 3 and psycopg2 is installed.
 
 See the README's "Tuning on a shared study".
 """
 
+import contextlib
 import copy
 import functools
 import os
 import random
 import time
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from difflib import get_close_matches
 from types import SimpleNamespace
 from typing import Any
 
@@ -28,19 +31,34 @@ import numpy as np
 import optuna
 from optuna.distributions import BaseDistribution
 from optuna.samplers import BaseSampler
+from optuna.storages.journal import JournalFileBackend
 from optuna.study import Study
 from optuna.trial import FrozenTrial, TrialState
 from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.utils import ALGOS
 
+from sb3_course.cli_errors import one_line
 from sb3_course.zoo import patched
 
 # the zoo's samplers that take a seed (its "auto" sampler is stateful and downloaded: left as the zoo makes it)
 _SEEDED_SAMPLERS = ("random", "tpe")
+# PostgreSQL's drivers over libpq, which read the same URLs: psycopg 3 (the `postgres` extra) first, then psycopg2
+_LIBPQ_DRIVERS = ("psycopg", "psycopg2")
+POSTGRES_EXTRA = "pip install 'sb3-course[postgres]'"
+STORAGE_FORMS = (
+    f"a journal file PATH.log or a database URL: sqlite:///PATH.db, postgresql://USER:PASSWORD@HOST:PORT/DB ({POSTGRES_EXTRA})"
+)
 
 
 class TuningOptionError(Exception):
     """A tuning option that does not fit the other arguments (reported by the launcher as a usage error)."""
+
+
+class _TrialNumber(int):
+    """A ``--trial-id`` that is true even for trial 0: the zoo loads a trial ``if ... and self.trial_id``."""
+
+    def __bool__(self) -> bool:
+        return True
 
 
 def trial_seeds(seed: int, trial_number: int, n_seeds: int) -> list[int]:
@@ -116,6 +134,84 @@ class TrialSeededSampler(BaseSampler):
         pass
 
 
+def storage_url(storage: str) -> str:
+    """
+    Check ``--storage`` as the zoo reads it, a journal file when it ends in ``.log``, else a SQLAlchemy URL, before any
+    env is made: the URL's database is known to SQLAlchemy and its driver is installed. A PostgreSQL URL without a
+    driver (``postgresql://``, the form of Optuna's docs) or with a libpq one (``postgresql+psycopg2://``,
+    ``postgresql+psycopg://``) gets the first of the one named, psycopg 3 and psycopg2 that is installed.
+
+    :param storage: the ``--storage`` value
+    :return: the storage to open (the URL with the driver chosen)
+    :raises ValueError: naming the storage (its password hidden) and what is accepted or what to install
+    """
+    if storage.endswith(".log"):
+        return storage
+    from sqlalchemy.engine import URL, make_url
+    from sqlalchemy.exc import ArgumentError
+
+    try:
+        url = make_url(storage)
+    except ArgumentError as error:
+        hint = " (a journal file's name ends in .log)" if storage.strip() else ""
+        raise ValueError(f"Invalid --storage {storage!r}: expected {STORAGE_FORMS}{hint}") from error
+    shown = url.render_as_string(hide_password=True)
+    backend, _, driver = url.drivername.partition("+")
+
+    def importable(candidate: URL) -> ImportError | None:
+        try:
+            candidate.get_dialect().import_dbapi()
+        except ImportError as error:
+            return error
+        return None
+
+    if backend == "postgresql" and driver in ("", *_LIBPQ_DRIVERS):
+        for name in dict.fromkeys([driver or _LIBPQ_DRIVERS[0], *_LIBPQ_DRIVERS]):
+            candidate = url.set(drivername=f"postgresql+{name}")
+            if importable(candidate) is None:
+                return storage if name == driver else candidate.render_as_string(hide_password=False)
+        raise ValueError(f"Invalid --storage {shown!r}: no PostgreSQL driver is installed (psycopg 3 or psycopg2): "
+                         f"{POSTGRES_EXTRA}")  # fmt: skip
+    try:
+        url.get_dialect()
+    except ArgumentError as error:  # NoSuchModuleError: not a database SQLAlchemy knows
+        import sqlalchemy.dialects
+
+        known = sqlalchemy.dialects.__all__
+        close = get_close_matches(backend, known, 1)
+        hint = f", did you mean {close[0]!r}?" if close else f" (SQLAlchemy's: {', '.join(known)})."
+        raise ValueError(f"Invalid --storage {shown!r}: unknown database {backend!r}{hint} "
+                         f"Expected {STORAGE_FORMS}") from error  # fmt: skip
+    missing = importable(url)
+    if missing is not None:
+        raise ValueError(f"Invalid --storage {shown!r}: its driver {url.get_dialect().driver} is not installed "
+                         f"({one_line(str(missing))}): install it, or use {STORAGE_FORMS}")  # fmt: skip
+    return storage
+
+
+def _sqlite_folder(storage: str) -> None:
+    """Make the folder of a ``sqlite:///PATH`` database file, as the zoo makes a journal file's."""
+    from sqlalchemy.engine import make_url
+
+    url = make_url(storage)
+    if url.get_backend_name() == "sqlite" and url.database not in (None, "", ":memory:") and "uri" not in url.query:
+        os.makedirs(os.path.dirname(url.database) or ".", exist_ok=True)  # type: ignore[arg-type]
+
+
+@contextlib.contextmanager
+def database_errors(storage: str) -> Iterator[None]:
+    """A database that cannot be opened (not answering, refusing the user, no such database) as a ``ValueError``."""
+    from sqlalchemy.engine import make_url
+    from sqlalchemy.exc import OperationalError
+
+    try:
+        yield
+    except OperationalError as error:
+        shown = make_url(storage).render_as_string(hide_password=True)
+        reason = one_line(str(error.orig or error))
+        raise ValueError(f"Invalid --storage {shown!r}: cannot open the database ({reason})") from error
+
+
 def create_tables(storage_url: str, attempts: int = 10) -> None:
     """
     Create Optuna's tables in an empty database, retrying while another worker creates them at the same moment:
@@ -125,12 +221,14 @@ def create_tables(storage_url: str, attempts: int = 10) -> None:
 
     :param storage_url: a SQLAlchemy URL, e.g. ``postgresql+psycopg2://user:password@host/db``
     :param attempts: how many times to try before raising the last error
+    :raises ValueError: when the database cannot be opened (not answering, refusing the user, no such database)
     """
     from sqlalchemy.exc import IntegrityError, ProgrammingError
 
     for attempt in range(attempts):
         try:
-            storage = optuna.storages.RDBStorage(storage_url)
+            with database_errors(storage_url):
+                storage = optuna.storages.RDBStorage(storage_url)
         except (IntegrityError, ProgrammingError):
             if attempt == attempts - 1:
                 raise
@@ -185,6 +283,12 @@ class TuningExperimentManager(ExperimentManager):
 
     def __init__(self, *args: Any, seeds_per_trial: int | None = None, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
+        if self.storage is not None:
+            self.storage = storage_url(self.storage)
+        if self.trial_id is not None:
+            if self.storage is None or self.study_name is None:
+                raise TuningOptionError("--trial-id needs --storage and --study-name: the study whose trial to train")
+            self.trial_id = _TrialNumber(self.trial_id)
         self.seeds_per_trial = seeds_per_trial
         if seeds_per_trial is not None and not self.optimize_hyperparameters:
             raise TuningOptionError("--seeds-per-trial needs -optimize")
@@ -194,6 +298,26 @@ class TuningExperimentManager(ExperimentManager):
                 "--seeds-per-trial runs one trial at a time: run several workers on one --storage instead of --n-jobs"
             )
 
+    def load_trial(self, storage: str, study_name: str, trial_id: int | None = None, convert: bool = True) -> dict[str, Any]:
+        # (--trial-id): the zoo's, with a missing study or trial, or a trial of another search space, named in one line
+        if trial_id is not None and trial_id < 0:
+            raise ValueError(f"Invalid --trial-id {trial_id}: expected a trial number >= 0")
+        if storage.endswith(".log"):
+            optuna_storage: Any = optuna.storages.JournalStorage(JournalFileBackend(storage))
+        else:
+            optuna_storage = storage
+        with database_errors(storage):
+            if study_name not in optuna.get_all_study_names(optuna_storage):
+                raise ValueError(f"Invalid --study-name {study_name!r}: no such study in --storage {storage!r}")
+            n_trials = len(optuna.load_study(study_name=study_name, storage=optuna_storage).trials)
+        if trial_id is not None and trial_id >= n_trials:
+            raise ValueError(f"Invalid --trial-id {trial_id}: study {study_name!r} has trials 0 to {n_trials - 1}")
+        try:
+            return super().load_trial(storage, study_name, trial_id, convert)
+        except KeyError as error:  # converting the trial's parameters to --algo's hyperparameters
+            raise ValueError(f"Invalid --trial-id {trial_id}: its parameters lack {error} of --algo {self.algo}'s search "
+                             f"space (a study of another algorithm?)") from error  # fmt: skip
+
     def _create_sampler(self, sampler_method: str) -> BaseSampler:
         if self.storage is None or sampler_method not in _SEEDED_SAMPLERS:
             return super()._create_sampler(sampler_method)
@@ -201,6 +325,7 @@ class TuningExperimentManager(ExperimentManager):
 
     def hyperparameters_optimization(self) -> None:
         if self.storage is not None and not self.storage.endswith(".log"):
+            _sqlite_folder(self.storage)
             create_tables(self.storage)
         super().hyperparameters_optimization()
 
@@ -238,7 +363,7 @@ class TuningExperimentManager(ExperimentManager):
             ALGOS[self.algo] = algo_class
 
 
-@contextmanager
+@contextlib.contextmanager
 def tuning_experiments(seeds_per_trial: int | None) -> Iterator[None]:
     """
     Make the zoo's ``train()`` build a :class:`TuningExperimentManager`.

@@ -220,7 +220,7 @@ OUR_ALGOS: dict[str, ZooAlgo] = {
 }
 
 # Our algorithms with a replay buffer. The zoo's enjoy()/record_video only shrink the buffer of a hard-coded
-# list (off_policy_algos); sb3_course.cli passes buffer_size=1 for these ones (see cli_checks.checked_loading).
+# list (off_policy_algos); sb3_course.cli passes buffer_size=1 for these ones (see cli_files.checked_loading).
 OFF_POLICY: frozenset[str] = frozenset(name for name, spec in OUR_ALGOS.items() if spec.off_policy)
 
 

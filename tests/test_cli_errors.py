@@ -6,6 +6,7 @@ Through the real entry point, ``sb3_course.cli.main``, in-process (and twice as 
 
 import argparse
 import functools
+from importlib.util import find_spec
 from pathlib import Path
 from typing import Any
 
@@ -112,7 +113,7 @@ BAD_INPUTS: dict[str, tuple[list[str], list[str]]] = {
 
 
 # the algorithms' own checks: in their constructors, after the zoo made the run folder and the env (before any step)
-IN_CONSTRUCTOR = ("out_of_range", "dataset_without_version_fqi")
+IN_CONSTRUCTOR = ("dataset_without_version_fqi",)
 
 
 @pytest.mark.parametrize("case", BAD_INPUTS)
@@ -155,6 +156,130 @@ def test_shipped_conf_files_pass_the_checks(algo: str, monkeypatch: pytest.Monke
         cli_checks.check_hyperparameters(
             algo, ALGOS[algo], dict(entry), functools.partial(str.format, env_id)
         )  # origin: the env id
+
+
+A2C = [*TRAIN[:2], "a2c", *TRAIN[3:]]
+DQN_ = [*TRAIN[:2], "dqn", *TRAIN[3:]]
+TD3 = [*TRAIN[:2], "td3", "--env", "Pendulum-v1", *TRAIN[5:]]
+OPTIMIZE = [*TRAIN, "-optimize", "--n-trials", "1", "--n-evaluations", "1", "--no-optim-plots"]
+RECORD = ["record-video", *ENJOY[1:-3], "-n", "10", "-o", "video"]
+LAYERS = "a list of layer sizes, integers >= 1"
+# The zoo-level arguments and keys the checks once let through (a traceback, or training on nonsense): the one line
+# names the value and what is accepted, before any env is made.
+ODD_INPUTS: dict[str, tuple[list[str], list[str]]] = {
+    "n_envs_0": ([*TRAIN, "-params", "n_envs:0"], ["n_envs=0", "an integer >= 1"]),
+    "n_envs_negative": ([*TRAIN, "-params", "n_envs:-1"], ["n_envs=-1", "an integer >= 1"]),
+    "n_envs_float": ([*TRAIN, "-params", "n_envs:2.5"], ["n_envs=2.5", "an integer >= 1"]),
+    "n_envs_bool": ([*TRAIN, "-params", "n_envs:True"], ["n_envs=True", "an integer >= 1"]),
+    "n_timesteps_key_0": ([*TRAIN[:5], *TRAIN[7:], "-params", "n_timesteps:0"], ["n_timesteps=0", "a number >= 1"]),
+    "frame_stack_0": ([*TRAIN, "-params", "frame_stack:0"], ["frame_stack=0", "an integer >= 1"]),
+    "net_arch_0": ([*TRAIN, "-params", "policy_kwargs:dict(net_arch=[0])"], ["net_arch=[0]", LAYERS]),
+    "net_arch_negative": ([*TRAIN, "-params", "policy_kwargs:dict(net_arch=[-4])"], ["net_arch=[-4]", LAYERS]),
+    "net_arch_float": ([*TRAIN, "-params", "policy_kwargs:dict(net_arch=[64.5])"], ["net_arch=[64.5]", LAYERS]),
+    "net_arch_dqn": ([*DQN_, "-params", "policy_kwargs:dict(net_arch=[0])"], ["net_arch=[0]", LAYERS]),
+    "net_arch_dict": ([*A2C, "-params", "policy_kwargs:dict(net_arch=dict(pi=[0], vf=[8]))"], ["its pi=[0]", LAYERS]),
+    "net_arch_dict_key": ([*A2C, "-params", "policy_kwargs:dict(net_arch=dict(p=[8]))"], ["key 'p'", "'pi', 'vf', 'qf'"]),
+    "policy_kwargs_typo": ([*TRAIN, "-params", "policy_kwargs:dict(net_arc=[8])"], ["'net_arc'", "did you mean 'net_arch'?"]),
+    "policy_kwargs_tabular": ([*TRAIN[:2], "qlearning", "--env", "FrozenLake-v1", *TRAIN[5:], "-params",
+                               "policy_kwargs:dict(net_arch=[8])"], ["'net_arch' for TabularPolicy", "initial_q"]),
+    "policy_kwargs_not_dict": ([*TRAIN, "-params", "policy_kwargs:3"], ["policy_kwargs=3", "expected a dict"]),
+    "activation_fn": ([*TRAIN, "-params", "policy_kwargs:dict(activation_fn='relu')"], ["'relu'", "nn.ReLU"]),
+    "a2c_gamma_nan": ([*A2C, "-params", "gamma:float('nan')"], ["gamma=nan", "a number in [0, 1]"]),
+    "a2c_n_steps_0": ([*A2C, "-params", "n_steps:0"], ["n_steps=0", "an integer >= 1"]),
+    "dqn_learning_rate": ([*DQN_, "-params", "learning_rate:-1"], ["learning_rate=-1", "a finite number > 0"]),
+    "dqn_schedule": ([*DQN_, "-params", "learning_rate:'lin_-0.1'"], ["learning_rate='lin_-0.1'", "initial value > 0"]),
+    "dqn_batch_size_0": ([*DQN_, "-params", "batch_size:0"], ["batch_size=0", "an integer >= 1"]),
+    "dqn_train_freq_0": ([*DQN_, "-params", "train_freq:0"], ["train_freq=0", "'step' or 'episode'"]),
+    "dqn_train_freq_unit": ([*DQN_, "-params", "train_freq:(4,'steps')"], ["train_freq=(4, 'steps')"]),
+    "dqn_gradient_steps_0": ([*DQN_, "-params", "gradient_steps:0"], ["gradient_steps=0", "or -1"]),
+    "dqn_exploration": ([*DQN_, "-params", "exploration_final_eps:2"], ["exploration_final_eps=2", "[0, 1]"]),
+    "dqn_target_update_0": ([*DQN_, "-params", "target_update_interval:0"], ["target_update_interval=0"]),
+    "td3_noise_type": ([*TD3, "-params", "noise_type:'gauss'"], ["noise_type='gauss'", "'normal' or 'ornstein-uhlenbeck'"]),
+    "n_timesteps_0": ([*TRAIN[:5], "-n", "0", *TRAIN[7:]], ["-n/--n-timesteps: invalid value 0", "an integer >= 1"]),
+    "n_timesteps_negative": ([*TRAIN[:5], "-n", "-7", *TRAIN[7:]], ["invalid value -7", "-1, the default"]),
+    "eval_episodes_0": ([*TRAIN, "--eval-episodes", "0"], ["--eval-episodes: invalid value 0", "an integer >= 1"]),
+    "eval_episodes_negative": ([*TRAIN, "--eval-episodes", "-1"], ["--eval-episodes: invalid value -1"]),
+    "n_eval_envs_0": ([*TRAIN, "--n-eval-envs", "0"], ["--n-eval-envs: invalid value 0", "an integer >= 1"]),
+    "num_threads_0": ([*TRAIN, "--num-threads", "0"], ["--num-threads: invalid value 0", "-1 for PyTorch's default"]),
+    "num_threads_negative": ([*TRAIN, "--num-threads", "-3"], ["--num-threads: invalid value -3"]),
+    "log_interval_0": ([*TRAIN, "--log-interval", "0"], ["--log-interval: invalid value 0", "-2 (no logging)"]),
+    "seed_too_large": ([*TRAIN[:7], "--seed", str(2**32), *TRAIN[9:]], ["--seed: invalid value 4294967296", "2**32 - 1"]),
+    "device": ([*TRAIN, "--device", "gpu0"], ["--device: invalid value 'gpu0'", "cuda:N"]),
+    "env_kwargs": ([*TRAIN, "--env-kwargs", "foo:1"], ["--env-kwargs 'foo' for CartPole-v1", "sutton_barto_reward"]),
+    "eval_env_kwargs": ([*TRAIN, "--eval-env-kwargs", "max_episode_step:9"], ["did you mean 'max_episode_steps'?"]),
+    "gym_packages": ([*TRAIN, "--gym-packages", "nosuch_package"], ["--gym-packages: no module 'nosuch_package'"]),
+    "conf_module": ([*TRAIN, "--conf-file", "nosuch_module"], ["--conf-file 'nosuch_module'", "e.g. my_package"]),
+    "trial_id_alone": ([*TRAIN, "--trial-id", "0"], ["--trial-id needs --storage and --study-name"]),
+    "n_trials_0": ([*OPTIMIZE, "--n-trials", "0"], ["--n-trials: invalid value 0", "an integer >= 1"]),
+    "n_trials_negative": ([*OPTIMIZE, "--n-trials", "-1"], ["--n-trials: invalid value -1"]),
+    "n_evaluations_0": ([*OPTIMIZE, "--n-evaluations", "0"], ["--n-evaluations: invalid value 0"]),
+    "n_jobs_0": ([*OPTIMIZE, "--n-jobs", "0"], ["--n-jobs: invalid value 0", "-1 for one per CPU"]),
+    "max_total_trials_0": ([*OPTIMIZE, "--max-total-trials", "0"], ["--max-total-trials: invalid value 0"]),
+    "n_startup_trials_negative": ([*OPTIMIZE, "--n-startup-trials", "-1"], ["--n-startup-trials: invalid value -1"]),
+    "sampler": ([*OPTIMIZE, "--sampler", "grid"], ["--sampler: invalid choice: 'grid'", "'tpe'"]),
+    "pruner": ([*OPTIMIZE, "--pruner", "nope"], ["--pruner: invalid choice: 'nope'", "'median'"]),
+    "enjoy_n_0": ([*ENJOY[:-1], "0"], ["-n/--n-timesteps: invalid value 0", "an integer >= 1"]),
+    "enjoy_n_negative": ([*ENJOY[:-1], "-1"], ["-n/--n-timesteps: invalid value -1"]),
+    "enjoy_n_envs_0": ([*ENJOY, "--n-envs", "0"], ["--n-envs: invalid value 0", "an integer >= 1"]),
+    "enjoy_n_envs_text": ([*ENJOY, "--n-envs", "two"], ["--n-envs: invalid int value: 'two'"]),
+    "enjoy_exp_id": ([*ENJOY, "--exp-id", "-5"], ["--exp-id: invalid value -5", "-1: the folder itself"]),
+    "enjoy_seed": ([*ENJOY, "--seed", "-1"], ["--seed: invalid value -1", "[0, 2**32 - 1]"]),
+    "enjoy_env_kwargs": ([*ENJOY, "--env-kwargs", "foo:1"], ["--env-kwargs 'foo' for CartPole-v1"]),
+    "record_video_n_0": ([*RECORD[:-3], "0", *RECORD[-2:]], ["-n/--n-timesteps: invalid value 0"]),
+    # found by tests/test_cli_properties.py: a traceback from torch
+    "evaluate_offline_device": (["evaluate-offline", "--algo", "dqn", "--model", "dqn.zip", "--dataset", "test/x-v0",
+                                 "--device", "gpu0"], ["--device: invalid value 'gpu0'"]),
+    "collect_device": ([*COLLECT, "--random", "--device", "gpu0"], ["--device: invalid value 'gpu0'"]),
+}  # fmt: skip
+SAMPLER_AUTO = ([*OPTIMIZE, "--sampler", "auto"], ["--sampler: 'auto' needs optunahub", "pip install optunahub"])
+TRACK = ([*TRAIN, "--track"], ["--track: needs Weights & Biases", "pip install wandb"])
+
+
+def _no_env(*args: Any, **kwargs: Any) -> None:
+    raise RuntimeError("an env was made")
+
+
+@pytest.mark.parametrize(
+    "case",
+    [
+        *ODD_INPUTS,
+        pytest.param("sampler_auto", marks=pytest.mark.skipif(find_spec("optunahub") is not None, reason="optunahub here")),
+        pytest.param("track", marks=pytest.mark.skipif(find_spec("wandb") is not None, reason="wandb installed")),
+    ],
+)
+def test_odd_launcher_input_is_one_line(
+    case: str, in_files: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
+    import rl_zoo3.enjoy
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    monkeypatch.setattr(ExperimentManager, "create_envs", _no_env)
+    monkeypatch.setattr(rl_zoo3.enjoy, "create_test_env", _no_env)
+    argv, expected = {**ODD_INPUTS, "sampler_auto": SAMPLER_AUTO, "track": TRACK}[case]
+    runs = tmp_path / "runs"
+    line = _error_line([*argv, "-f", str(runs)] if argv[0] == "train" else argv, capsys)
+    assert line.startswith(f"sb3-course {argv[0]}: error: "), line
+    for text in expected:
+        assert text in line, line
+    assert not runs.exists()
+
+
+@pytest.mark.parametrize(
+    "arguments",
+    [
+        pytest.param(["--eval-freq", "0"], id="eval_freq_0"),  # as the zoo's negative: no evaluation
+        pytest.param(["--eval-freq", "-5"], id="eval_freq_negative"),
+        pytest.param(["--seed", "-1"], id="seed_random"),  # the zoo draws a seed
+        pytest.param(["--save-freq", "0"], id="save_freq_0"),  # no checkpoints
+        pytest.param(["-params", "n_envs:1", "policy_kwargs:dict(net_arch=[])"], id="net_arch_empty"),  # a linear policy
+        pytest.param(["-n", "-1", "-params", "n_envs:1", "n_timesteps:64.0"], id="n_timesteps_float"),  # the zoo's int()
+    ],
+)
+def test_odd_but_valid_inputs_train(arguments: list[str], in_files: Path, tmp_path: Path, capsys) -> None:
+    runs = tmp_path / "runs"
+    main([*TRAIN[:7], *TRAIN[9:], "--eval-freq", "-1", *arguments, "-f", str(runs)])
+    capsys.readouterr()
+    assert (runs / "reinforce" / "CartPole-v1_1" / "CartPole-v1.zip").is_file()
 
 
 def test_checks_come_before_any_env(in_files: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:

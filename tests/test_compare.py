@@ -1,25 +1,33 @@
 """
 Tests of ``sb3-course compare``: the statistics against values worked out by hand on small arrays, the summary and the
-``--check`` on synthetic runs, then the command end to end on a tiny budget (CartPole-v1, reinforce and a2c, 2 seeds)
-with the local executor and with a real local Ray runtime, resuming after a run that left no result, ``--from-logs``,
-a failed run, and the one-line message when Ray is missing.
+``--check`` on synthetic runs, the readers on zoo folders of odd runs (no training episode, empty monitor files, one
+evaluation, NaN returns, seeds on other evaluation grids), then the command end to end on a tiny budget (CartPole-v1,
+reinforce and a2c, 2 seeds) with the local executor and with a real local Ray runtime, resuming after a run that left
+no result, ``--from-logs``, a failed run, a run that finished no training episode, the one-line message when Ray is
+missing, the nice value of the training subprocess and the progress line.
 """
 
 import json
+import math
 import os
 import subprocess
 import sys
+from collections import OrderedDict
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+import yaml
+from stable_baselines3.common.monitor import ResultsWriter, load_results
 
+from sb3_course.compare import executors as executors_module
 from sb3_course.compare import random_scores as random_scores_module
 from sb3_course.compare import stats
-from sb3_course.compare.cli import main
-from sb3_course.compare.report import check, write_report
-from sb3_course.compare.runs import RunSpec, run_training
+from sb3_course.compare.cli import main, train_all
+from sb3_course.compare.report import check, markdown, write_report
+from sb3_course.compare.runs import RunSpec, collect_zoo_run, current_niceness, from_logs, run_subprocess, run_training
 from sb3_course.compare.summary import summarize
 from sb3_course.zoo import register_with_zoo
 
@@ -277,8 +285,12 @@ def test_compare_ray(tmp_path: Path) -> None:
     out = tmp_path / "out"
     proc = _compare(*TINY, "--executor", "ray", "--out", str(out), cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
+    # 4 runs, 2 CPUs: the progress line says when 2 wait for one
+    assert "2 training, 2 waiting for a CPU" in proc.stderr
     data = json.loads((out / "compare.json").read_text())
     assert len(data["runs"]) == 4 and data["failed"] == []
+    # the trainings ran at the priority of the process that started compare, not at Ray's lower worker priority
+    assert [run["niceness"] for run in data["runs"]] == [current_niceness()] * 4
     for run in data["runs"]:
         folder = out / "runs" / run["algo"] / "CartPole-v1" / f"seed_{run['seed']}"
         # the run trained in a temporary folder of the worker: only its result and its log's tail came back
@@ -353,3 +365,261 @@ def test_step_progress(tmp_path: Path) -> None:
         assert progress.bar.n == 142
         progress.finished(specs[0], {"error": "crashed"})  # counted with the steps it trained
         assert progress.bar.n == 142
+
+
+def test_compare_run_without_training_episode(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """
+    8 envs and 64 steps: no env finishes a training episode (every monitor file holds only its header). The run is
+    reported as such, with its evaluations, by the comparison and by ``--from-logs``; it is no failure.
+    """
+    register_with_zoo()
+    out = tmp_path / "out"
+    args = ["--envs", "CartPole-v1", "--algos", "a2c", "--seed-list", "0", "-n", "64", "--eval-freq", "32"]
+    args += ["--eval-episodes", "2", "--bootstrap-reps", "50", "-params", "n_envs:8"]
+    main(PROG, [*args, "--out", str(out)])
+    for folder, source in ((out, "trained"), (tmp_path / "report", "from logs")):
+        if source == "from logs":
+            main(PROG, ["--from-logs", str(out / "runs"), "--out", str(folder), "--bootstrap-reps", "50"])
+        data = json.loads((folder / "compare.json").read_text())
+        assert data["failed"] == [], source
+        (run,) = data["runs"]
+        assert run["training_episodes"] == 0 and run["monitor"]["envs"] == 8 and run["monitor"]["envs_without_episode"] == 8
+        (per_seed,) = data["summary"]["envs"]["CartPole-v1"]["algos"]["a2c"]["per_seed"]
+        assert per_seed["training_episodes"] == 0
+        assert per_seed["final_return"] == pytest.approx(np.mean(run["evaluations"]["results"][-1]))
+        assert "a2c seed 0 finished no training episode" in (folder / "compare.md").read_text()
+
+
+# ----- the readers, on zoo folders of odd runs -----
+
+
+def write_monitor(path: Path, episodes: Sequence[tuple[float, int, float]], t_start: float = 1000.0) -> None:
+    """A ``*.monitor.csv`` as SB3's ``Monitor`` writes it (its ``ResultsWriter``): episodes (return, length, time)."""
+    writer = ResultsWriter(str(path), header={"t_start": t_start, "env_id": "CartPole-v1"})
+    for r, length, t in episodes:
+        writer.write_row({"r": r, "l": length, "t": t})
+    writer.close()
+
+
+def write_zoo_run(
+    save_path: Path,
+    timesteps: Sequence[int],
+    results: Any,
+    seed: int = 0,
+    algo: str = "a2c",
+    env: str = "CartPole-v1",
+    monitors: Sequence[Sequence[tuple[float, int, float]] | str] = (),
+) -> Path:
+    """
+    A zoo run's folder as the zoo writes it: ``ENV/args.yml`` and ``ENV/config.yml`` (yaml dumps of ``OrderedDict``),
+    ``evaluations.npz`` (as ``EvalCallback`` saves it) and one ``RANK.monitor.csv`` per entry of ``monitors``
+    (episodes, or the file's raw text).
+
+    :return: ``save_path``
+    """
+    (save_path / env).mkdir(parents=True)
+    args = {"algo": algo, "env": env, "seed": seed, "n_timesteps": max(timesteps, default=0), "eval_freq": 500}
+    args["eval_episodes"] = 2
+    (save_path / env / "args.yml").write_text(yaml.dump(OrderedDict(sorted(args.items()))))
+    (save_path / env / "config.yml").write_text(yaml.dump(OrderedDict([("n_envs", len(monitors) or 1)])))
+    # per evaluation a row of episode returns (none: an empty file of the same shapes)
+    results = np.asarray(results, dtype=float).reshape(len(timesteps), -1) if len(timesteps) else np.zeros((0, 2))
+    steps, lengths = np.asarray(timesteps, dtype=np.int64), np.ones(results.shape, dtype=int)
+    np.savez(save_path / "evaluations.npz", timesteps=steps, results=results, ep_lengths=lengths)
+    for rank, monitor in enumerate(monitors):
+        path = save_path / f"{rank}.monitor.csv"
+        if isinstance(monitor, str):
+            path.write_text(monitor)
+        else:
+            write_monitor(path, monitor, t_start=1000.0 + rank)
+    return save_path
+
+
+_EPISODES = [(10.0, 10, 0.5), (-3.5, 30, 1.25)]
+
+
+@pytest.mark.parametrize(
+    "monitors, episodes, without_episode",
+    [
+        ([[]] * 8, 0, 8),  # 8 envs, none finished an episode: only headers
+        ([_EPISODES, [], [(1.0, 5, 0.1)]], 3, 1),  # one env of three finished none
+        ([_EPISODES, ""], 2, 1),  # an empty file (not even the header)
+        ([_EPISODES, '#{"t_start": 1000.0}\nr,l,t\n2.0,3'], 2, 1),  # a row cut short
+        ([[(math.nan, 4, 0.2)]], 1, 0),  # a NaN return
+        ([], None, None),  # no monitor file
+    ],
+)
+def test_read_monitor(tmp_path: Path, monitors: list[Any], episodes: int | None, without_episode: int | None) -> None:
+    write_zoo_run(tmp_path, [500], [[1.0]], monitors=monitors)
+    result = collect_zoo_run(tmp_path)
+    assert result["training_episodes"] == episodes and "error" not in result
+    if episodes is None:
+        assert "monitor" not in result
+        return
+    monitor = result["monitor"]
+    assert monitor["envs"] == len(monitors) and monitor["envs_without_episode"] == without_episode
+    assert len(monitor["returns"]) == len(monitor["lengths"]) == len(monitor["t"]) == episodes
+    assert monitor["t"] == sorted(monitor["t"])
+    if all(isinstance(m, list) for m in monitors) and episodes:
+        # well-formed files: the episodes SB3's load_results reads, time from the earliest t_start
+        frame = load_results(str(tmp_path))
+        assert monitor["lengths"] == frame["l"].tolist() and monitor["t"] == pytest.approx(frame["t"].tolist())
+        np.testing.assert_array_equal(monitor["returns"], frame["r"].to_numpy())
+
+
+def _summary_of(results: list[dict[str, Any]], threshold: float = 475.0) -> dict[str, Any]:
+    return summarize(results, {"CartPole-v1": threshold}, {"CartPole-v1": {"mean": 22.0}}, reps=50)
+
+
+def compare_data(summary: dict[str, Any], results: list[dict[str, Any]], failed: list[dict[str, Any]]) -> dict[str, Any]:
+    """The content of a compare.json around ``summary``."""
+    settings = {"n_timesteps": 2000, "eval_freq": 500, "eval_episodes": 2, "extra_args": [], "bootstrap_reps": 50}
+    return {
+        "command": "sb3-course compare ...",
+        "date": "today",
+        "machine": "here",
+        "versions": {},
+        "settings": {**settings, "bootstrap_seed": 0},
+        "thresholds": {"CartPole-v1": {"value": 475.0, "source": "--threshold"}},
+        "summary": summary,
+        "runs": results,
+        "failed": failed,
+    }
+
+
+def test_one_evaluation_one_seed(tmp_path: Path) -> None:
+    (result,) = from_logs([write_zoo_run(tmp_path / "run", [500], [[30.0, 40.0]])])
+    summary = _summary_of([result])
+    a2c = summary["envs"]["CartPole-v1"]["algos"]["a2c"]
+    assert a2c["final_return"] == {"iqm": 35.0, "ci": [35.0, 35.0], "median": 35.0, "mean": 35.0, "n_runs": 1}
+    assert a2c["curve"]["timesteps"] == [500] and a2c["curve"]["iqm"] == [35.0]
+    # the threshold never reached
+    assert a2c["steps_to_threshold"] == {"reached": 0, "n_runs": 1, "median": None, "iqm": None}
+    assert a2c["per_seed"][0]["steps_to_threshold"] is None and not a2c["per_seed"][0]["stable"]
+    assert "| a2c | 1 | 35.0 [35.0, 35.0] | 35.0 | 35.0 | - / - (0/1) |" in markdown(compare_data(summary, [result], []))
+
+
+def test_non_finite_returns(tmp_path: Path) -> None:
+    """A NaN or infinite return in a seed's last evaluation: that seed has no final return, the others count."""
+    finals = {0: [100.0, 120.0], 1: [math.nan, 50.0], 2: [math.inf, 10.0], 3: [200.0, 220.0]}
+    folders = [
+        write_zoo_run(tmp_path / f"seed_{s}", [500, 1000], [[480.0, 490.0], last], seed=s) for s, last in finals.items()
+    ]
+    results = sorted(from_logs(folders), key=lambda r: r["seed"])
+    summary = _summary_of(results)
+    a2c = summary["envs"]["CartPole-v1"]["algos"]["a2c"]
+    assert [s["final_return"] for s in a2c["per_seed"]] == [110.0, None, None, 210.0]
+    assert a2c["no_final_return"] == [1, 2] and a2c["final_return"]["n_runs"] == 2
+    assert a2c["final_return"]["iqm"] == pytest.approx(160.0)
+    # the first evaluation (485 for every seed) reached the threshold; the curve has no value at the second
+    assert a2c["steps_to_threshold"]["reached"] == 4 and a2c["curve"]["iqm"] == [485.0, None]
+    data = compare_data(summary, results, [])
+    write_report(tmp_path / "out", data)
+    # strict JSON: null for the NaN and the inf
+    text = (tmp_path / "out" / "compare.json").read_text()
+    assert json.loads(text, parse_constant=lambda name: pytest.fail(f"{name} in compare.json"))["runs"][1]["evaluations"][
+        "results"
+    ][1] == [None, 50.0]
+    assert "a2c seed 1 has no final return" in (tmp_path / "out" / "compare.md").read_text()
+
+
+def test_seeds_on_other_evaluation_grids(tmp_path: Path) -> None:
+    """The curve is on the timesteps all seeds evaluated at: every 500, every 1000, and one that stopped at 1000."""
+    grids = {0: [500, 1000, 1500, 2000], 1: [1000, 2000], 2: [500, 1000]}
+    folders = [
+        write_zoo_run(tmp_path / f"seed_{seed}", grid, [[float(t + seed)] for t in grid], seed=seed)
+        for seed, grid in grids.items()
+    ]
+    results = sorted(from_logs(folders), key=lambda r: r["seed"])
+    curve = _summary_of(results)["envs"]["CartPole-v1"]["algos"]["a2c"]["curve"]
+    # at 1000 the seeds' returns are 1000, 1001, 1002: the IQM of three (the middle 1.5 of them) is 1001
+    assert curve["timesteps"] == [1000] and curve["iqm"] == [pytest.approx(1001.0)]
+    assert curve["n_seeds"] == 3 and curve["evaluations_left_out"] == 8 - 3
+    data = compare_data(_summary_of(results), results, [])
+    assert "the curve is on the 1 evaluation timesteps that all 3 seeds share (5 evaluations" in markdown(data)
+
+
+def test_from_logs_reads_every_run(tmp_path: Path) -> None:
+    """Through the command: a run with no evaluation is a failure, reported with the others; the others are read."""
+    write_zoo_run(tmp_path / "logs" / "a2c" / "CartPole-v1_1", [500, 1000], [[20.0], [30.0]], monitors=[[], []])
+    write_zoo_run(tmp_path / "logs" / "a2c" / "CartPole-v1_2", [], [], seed=1)
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit, match="1 of 2 runs failed"):
+        main(PROG, ["--from-logs", str(tmp_path / "logs"), "--out", str(out), "--bootstrap-reps", "20"])
+    data = json.loads((out / "compare.json").read_text())
+    (failure,) = data["failed"]
+    assert failure["seed"] == 1 and "holds no evaluation" in failure["error"]
+    (run,) = data["runs"]
+    assert run["training_episodes"] == 0 and run["wall_s"] is None
+    text = (out / "compare.md").read_text()
+    assert "a2c seed 0 finished no training episode" in text and "## Failed runs" in text
+
+
+# ----- the priority of the training, the progress line -----
+
+
+def test_training_runs_at_the_given_nice_value(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The training subprocess runs at the nice value it is given, not at the one it inherits."""
+    here = current_niceness()
+    if here is None or here >= 18:
+        pytest.skip("no nice values here, or no room to raise this process's")
+    command = [sys.executable, "-c", "import os; print(os.getpriority(os.PRIO_PROCESS, 0))"]
+    with open(tmp_path / "log", "w") as log:
+        returncode, ran_at = run_subprocess(command, log, dict(os.environ), niceness=here + 2)
+    assert returncode == 0 and ran_at == here + 2 and (tmp_path / "log").read_text().strip() == str(here + 2)
+    assert current_niceness() == here  # this process's is unchanged
+    # refused (EPERM, as a user lowering a nice value): the child keeps the inherited one, and the parent knows it
+    monkeypatch.setattr(os, "setpriority", lambda *args: (_ for _ in ()).throw(PermissionError(1, "not permitted")))
+    with open(tmp_path / "log", "w") as log:
+        returncode, ran_at = run_subprocess(command, log, dict(os.environ), niceness=here + 2)
+    assert returncode == 0 and ran_at == here and (tmp_path / "log").read_text().strip() == str(here)
+
+
+class _FakeExecutor:
+    """Yields the given results, each run said to start first."""
+
+    def __init__(self, results: list[dict[str, Any]]) -> None:
+        self.results = results
+
+    def run(self, runs: Sequence[tuple[RunSpec, Path]], on_start: Any = None) -> Any:
+        for (spec, _), result in zip(runs, self.results, strict=True):
+            if on_start is not None:
+                on_start(spec)
+            yield spec, result
+
+
+def test_priority_warning_said_once(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    specs = [RunSpec("a2c", "CartPole-v1", seed, 1000, 500, 2) for seed in (0, 1)]
+    warning = "the training ran at nice value 15, not at compare's 0: ..."
+    results = [{"algo": "a2c", "env": "CartPole-v1", "seed": s.seed, "priority_warning": warning} for s in specs]
+    done, failures = train_all(specs, tmp_path, _FakeExecutor(results), ships_results=True)
+    assert len(done) == 2 and failures == []
+    assert capsys.readouterr().err.count(f"warning: {warning}") == 1
+    assert all(run["priority_warning"] == warning for run in done)  # kept in each run's result
+
+
+def test_progress_says_runs_wait_for_a_cpu(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from sb3_course.compare.progress import RunsProgress, runs_status
+
+    assert runs_status(2, 3) == "2 training, 3 waiting for a CPU"
+    assert runs_status(1, 0, last="a2c CartPole-v1 seed 0") == "1 training; last done: a2c CartPole-v1 seed 0"
+    # one job for three runs: while the first trains, two wait
+    specs = [RunSpec("a2c", "CartPole-v1", seed, 1000, 500, 2) for seed in range(3)]
+    progress = RunsProgress(len(specs))
+    assert progress.status() == "0 training, 3 waiting for a CPU"
+    seen = []
+
+    def run_training(spec: RunSpec, folder: Path) -> dict[str, Any]:
+        seen.append(progress.status())
+        return {}
+
+    monkeypatch.setattr(executors_module, "run_training", run_training)
+    runs = [(spec, spec.folder(tmp_path)) for spec in specs]
+    for spec, _ in executors_module.LocalExecutor(jobs=1).run(runs, on_start=progress.started):
+        progress.finished(spec)
+    progress.close()
+    # (a run's thread takes the next run before the one it finished is counted: "training" may include it)
+    assert seen[0] == "1 training, 2 waiting for a CPU"
+    assert ["waiting" in status.split(";")[0] for status in seen] == [True, True, False]
+    assert "1 waiting for a CPU" in seen[1]
+    assert progress.status() == "0 training; last done: a2c CartPole-v1 seed 2"

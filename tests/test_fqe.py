@@ -1,9 +1,12 @@
 """
-Fitted Q Evaluation against the exact ``V^pi`` of ``planning.policy_evaluation``: FrozenLake-v1 (both slippery modes)
-and GridWorld-v0 with one-hot observations, a dataset holding every outcome of every (s, a) in proportion to its
-probability, a greedy policy (DQN's, QLearning's) and a stochastic one (PPO's softmax); and the dataset's episode
-starts, the bootstrap CI, saved models and Box actions.
+Fitted Q Evaluation against the exact ``Q^pi`` of ``planning.policy_evaluation``, on a dataset holding every outcome of
+every (s, a) in proportion to its probability: FrozenLake-v1 (both slippery modes, Discrete observations) with FQE's
+defaults, and GridWorld-v0 with one-hot observations and a linear Q-network; each with a greedy policy (QLearning's,
+DQN's) and a stochastic one (PPO's softmax); and the dataset's episode starts, the bootstrap CI, saved models and
+Box actions.
 """
+
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -13,25 +16,22 @@ from gymnasium import spaces
 from stable_baselines3 import DQN, PPO, TD3
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.envs import IdentityEnvBox
+from stable_baselines3.common.utils import ConstantSchedule
 
 import sb3_course.envs  # noqa: F401  (registers GridWorld-v0)
 from sb3_course import FQE, QLearning
 from sb3_course.offline.fqe import episode_starts
 from sb3_course.planning import TabularMDP, policy_evaluation
+from sb3_course.planning.dynamic_programming import q_from_v
 from sb3_course.wrappers import OneHotObservation
 
 GAMMA = 0.9
-# Adam's step size: small for FrozenLake's small values (0 to 0.6) and stochastic outcomes, larger for GridWorld's
-# (0 to -10, deterministic)
-LEARNING_RATES = {"FrozenLake-slippery": 1e-3, "FrozenLake-deterministic": 1e-3, "GridWorld": 0.05}
 # copies of each (s, a): an outcome of probability p appears p * COPIES times (1/3 -> 2, 1 -> 6)
 COPIES = 6
-ENVS = {
-    "FrozenLake-slippery": lambda: gym.make("FrozenLake-v1", is_slippery=True),
-    "FrozenLake-deterministic": lambda: gym.make("FrozenLake-v1", is_slippery=False),
-    "GridWorld": lambda: gym.make("GridWorld-v0"),
-}
-FIT = dict(gamma=GAMMA, n_iterations=100, gradient_steps=60, batch_size=256, learning_rate=1e-3, net_arch=[], seed=0)
+# a linear Q-network on one-hot observations (a table), with Adam's step size for GridWorld's values (0 to -10)
+FIT: dict[str, Any] = dict(
+    gamma=GAMMA, n_iterations=100, gradient_steps=60, final_batch_size=None, learning_rate=0.05, net_arch=[], seed=0
+)
 
 
 def exact_dataset(env: gym.Env, one_hot: bool = True) -> ReplayBuffer:
@@ -65,26 +65,45 @@ def fqe_state_values(fqe: FQE, n_states: int, policy: np.ndarray) -> np.ndarray:
     return (policy * q).sum(axis=1)
 
 
-@pytest.mark.parametrize("env_name", list(ENVS))
+def greedy_qlearning(env: gym.Env) -> tuple[QLearning, np.ndarray]:
+    """QLearning after 2000 steps and its greedy policy, one-hot ``(n_states, 4)``."""
+    model = QLearning("TabularPolicy", env, gamma=GAMMA, seed=0)
+    model.learn(2000)
+    states = np.arange(env.observation_space.n)  # type: ignore[attr-defined]
+    return model, np.eye(4)[model.predict(states, deterministic=True)[0]]
+
+
+def softmax_ppo(env: gym.Env, obs: np.ndarray) -> tuple[PPO, np.ndarray]:
+    """An untrained PPO whose action head is redrawn far from uniform, and its ``pi(a|s)`` at ``obs``."""
+    model = PPO("MlpPolicy", env, seed=0, device="cpu")
+    action_net = model.policy.action_net
+    assert isinstance(action_net, th.nn.Linear)
+    with th.no_grad():
+        action_net.weight.copy_(3.0 * th.randn(action_net.weight.shape, generator=th.Generator().manual_seed(0)))
+        distribution = model.policy.get_distribution(model.policy.obs_to_tensor(obs)[0]).distribution
+        policy = distribution.probs.numpy()  # type: ignore[union-attr]
+    assert policy.min() < 0.1 and policy.max() > 0.5
+    return model, policy
+
+
+@pytest.mark.parametrize("slippery", [True, False])
 @pytest.mark.parametrize("kind", ["greedy", "stochastic"])
-def test_fqe_is_policy_evaluation(env_name, kind):
-    env = OneHotObservation(ENVS[env_name]())
+def test_fqe_defaults_are_policy_evaluation(slippery, kind):
+    """
+    FQE with its defaults (only gamma and the seed given), raw Discrete observations: within 0.02 of ``Q^pi`` on every
+    (s, a), as in benchmarks/fqe_defaults.py (the old constant learning rate and fixed batch left 0.04 to 0.05).
+    """
+    env = gym.make("FrozenLake-v1", is_slippery=slippery)
     mdp = TabularMDP.from_env(env)
-    eye = np.eye(mdp.n_states, dtype=np.float32)
-    if kind == "greedy":
-        model = DQN("MlpPolicy", env, learning_starts=0, seed=0)  # its untrained greedy policy: deterministic
-        policy = np.eye(4)[model.predict(eye, deterministic=True)[0]]
-    else:
-        model = PPO("MlpPolicy", env, seed=0)
-        with th.no_grad():
-            model.policy.action_net.weight.normal_(0.0, 3.0)  # far from uniform
-            policy = model.policy.get_distribution(th.as_tensor(eye)).distribution.probs.numpy()
-        assert policy.min() < 0.1 and policy.max() > 0.5
-    fqe = FQE(model, exact_dataset(env), **{**FIT, "learning_rate": LEARNING_RATES[env_name]})  # type: ignore[arg-type]
+    states = np.arange(mdp.n_states)
+    model, policy = greedy_qlearning(env) if kind == "greedy" else softmax_ppo(env, states)
+    fqe = FQE(model, exact_dataset(env, one_hot=False), gamma=GAMMA, seed=0)
+    assert fqe.n_iterations == 50  # five horizons of 1 / (1 - gamma) = 10 backups
     result = fqe.fit()
     expected = policy_evaluation(mdp, policy, GAMMA)
-    np.testing.assert_allclose(fqe_state_values(fqe, mdp.n_states, policy), expected, atol=0.02)
-    np.testing.assert_allclose(fqe.state_values(eye), expected, atol=0.02)
+    q = fqe.q_values(np.repeat(states, 4), np.tile(np.arange(4), mdp.n_states)).reshape(mdp.n_states, 4)
+    np.testing.assert_allclose(q, q_from_v(mdp, expected, GAMMA), atol=0.02)
+    np.testing.assert_allclose(fqe.state_values(states.reshape(-1, 1)), expected, atol=0.02)
     # the estimate is the mean of V^pi over the dataset's episode starts
     starts = episode_starts(fqe.buffer)
     assert result.n_episodes == len(starts)
@@ -92,23 +111,55 @@ def test_fqe_is_policy_evaluation(env_name, kind):
     assert result.ci[0] <= result.value <= result.ci[1]
 
 
-def test_fqe_of_a_tabular_model_on_discrete_observations():
-    """QLearning's greedy policy (its table), on the raw Discrete observations (the Q-network one-hot encodes them)."""
-    env = gym.make("FrozenLake-v1", is_slippery=True)
-    model = QLearning("TabularPolicy", env, gamma=GAMMA, seed=0)
-    model.learn(2000)
+@pytest.mark.parametrize("kind", ["greedy", "stochastic"])
+def test_fqe_is_policy_evaluation_on_one_hot_observations(kind):
+    """GridWorld-v0 through ``OneHotObservation``: a linear Q-network is a table, the policy a DQN's or a PPO's."""
+    env = OneHotObservation(gym.make("GridWorld-v0"))
     mdp = TabularMDP.from_env(env)
-    greedy = model.predict(np.arange(mdp.n_states), deterministic=True)[0]
-    fqe = FQE(model, exact_dataset(env, one_hot=False), **FIT)  # type: ignore[arg-type]
+    eye = np.eye(mdp.n_states, dtype=np.float32)
+    if kind == "greedy":
+        model = DQN("MlpPolicy", env, learning_starts=0, seed=0)  # its untrained greedy policy: deterministic
+        policy = np.eye(4)[model.predict(eye, deterministic=True)[0]]
+    else:
+        model, policy = softmax_ppo(env, eye)
+    fqe = FQE(model, exact_dataset(env), **FIT)
     fqe.fit()
-    values = fqe.state_values(np.arange(mdp.n_states).reshape(-1, 1))
-    np.testing.assert_allclose(values, policy_evaluation(mdp, greedy, GAMMA), atol=0.02)
+    expected = policy_evaluation(mdp, policy, GAMMA)
+    np.testing.assert_allclose(fqe_state_values(fqe, mdp.n_states, policy), expected, atol=0.02)
+    np.testing.assert_allclose(fqe.state_values(eye), expected, atol=0.02)
+
+
+class RecordingFQE(FQE):
+    """FQE that records the learning rate and the batch size of each iteration's regression."""
+
+    def regress(self, targets: th.Tensor, batch_size: int, when: str) -> None:
+        self.schedule = [*getattr(self, "schedule", []), (self.optimizer.param_groups[0]["lr"], batch_size)]
+        super().regress(targets, batch_size, when)
+
+
+def test_learning_rate_decays_and_batch_grows_over_the_iterations():
+    """A float rate decays linearly over the K iterations, the batch grows to ``final_batch_size``; a schedule is kept."""
+    env = gym.make("FrozenLake-v1")
+    model = QLearning("TabularPolicy", env, seed=0)
+    buffer = exact_dataset(env, one_hot=False)
+    fqe = RecordingFQE(model, buffer, gamma=0.5, n_iterations=4, gradient_steps=1, seed=0)
+    fqe.fit()
+    np.testing.assert_allclose(fqe.schedule, [(1e-3, 256), (7.5e-4, 512), (5e-4, 768), (2.5e-4, 1024)])
+    constant = RecordingFQE(model, buffer, gamma=0.5, n_iterations=3, gradient_steps=1, final_batch_size=None,
+                            learning_rate=ConstantSchedule(0.01))  # fmt: skip
+    constant.fit()
+    assert constant.schedule == [(0.01, 256)] * 3
+    assert FQE(model, buffer, gamma=0.99).n_iterations == 500  # five horizons
+    with pytest.raises(ValueError, match=r"n_iterations=None with gamma=1.0"):
+        FQE(model, buffer, gamma=1.0)
+    with pytest.raises(ValueError, match=r"final_batch_size=0.*integer >= 1"):
+        FQE(model, buffer, final_batch_size=0)
 
 
 def test_epsilon_mixes_the_greedy_policy_with_uniform():
     env = OneHotObservation(gym.make("FrozenLake-v1", is_slippery=False))
     model = DQN("MlpPolicy", env, learning_starts=0, seed=0)
-    fqe = FQE(model, exact_dataset(env), epsilon=0.2, **FIT)  # type: ignore[arg-type]
+    fqe = FQE(model, exact_dataset(env), epsilon=0.2, **FIT)
     eye = np.eye(16, dtype=np.float32)
     expected = 0.8 * np.eye(4)[model.predict(eye, deterministic=True)[0]] + 0.05
     np.testing.assert_allclose(fqe.policy_of(eye), expected, atol=1e-6)
@@ -132,7 +183,7 @@ def test_saved_model_and_bootstrap_ci(tmp_path):
     env = OneHotObservation(gym.make("GridWorld-v0"))
     PPO("MlpPolicy", env, seed=0).save(tmp_path / "ppo.zip")
     buffer = exact_dataset(env)
-    fqe = FQE(str(tmp_path / "ppo.zip"), buffer, algo="ppo", **{**FIT, "n_iterations": 5})  # type: ignore[arg-type]
+    fqe = FQE(str(tmp_path / "ppo.zip"), buffer, algo="ppo", **{**FIT, "n_iterations": 5})
     result = fqe.fit()
     assert isinstance(fqe.model, PPO)
     assert result.n_episodes > 2 and result.ci[0] < result.value < result.ci[1]

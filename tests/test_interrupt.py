@@ -393,7 +393,7 @@ def test_train_help_lists_resume(capsys: pytest.CaptureFixture) -> None:
     assert exit_info.value.code == 0
     help_text = capsys.readouterr().out
     assert "--trained-agent" in help_text and "sb3-course train also takes:\n  --resume" in help_text
-    assert "resume only from your own folders" in help_text
+    assert "--trust-pickle        with -i MODEL.zip" in help_text
 
 
 def test_without_resume_i_keeps_the_zoo_meaning(in_tmp: Path) -> None:

@@ -13,7 +13,19 @@ PACKAGE = Path(__file__).resolve().parents[1] / "sb3_course"
 ALGORITHM_FOLDERS = ("reinforce", "fqi", "tabular")
 # the floors the algorithms stand on, and the callbacks beside them: none imports an algorithm folder
 LOWER_FLOORS = ("common", "offline", "planning", "envs", "callbacks", "wrappers", "policies")
-LAUNCHER = ("cli", "cli_checks", "cli_errors", "zoo", "compare", "tuning", "resume")
+LAUNCHER = (
+    "cli",
+    "cli_checks",
+    "cli_files",
+    "cli_options",
+    "cli_errors",
+    "zoo",
+    "compare",
+    "tuning",
+    "resume",
+    "eval_limit",
+    "plots",
+)
 MODULES = sorted(path for path in PACKAGE.rglob("*.py") if "hyperparams" not in path.parts)
 
 

@@ -6,6 +6,7 @@ then a real PostgreSQL server started for the test), and ``--seeds-per-trial``.
 import json
 import os
 import pickle
+import re
 import shutil
 import socket
 import subprocess
@@ -20,6 +21,7 @@ from typing import Any
 import numpy as np
 import optuna
 import pytest
+import yaml
 from optuna.storages.journal import JournalFileBackend
 from optuna.trial import TrialState
 
@@ -115,7 +117,8 @@ def postgres_url() -> Iterator[str]:
     _check([*as_user, programs["pg_ctl"], "-D", str(data), "-l", str(folder / "server.log"), "-o", server, "-w", "start"])
     try:
         _check([*as_user, programs["createdb"], "-h", "127.0.0.1", "-p", str(port), "-U", "postgres", "optuna"])
-        yield f"postgresql+psycopg2://postgres@127.0.0.1:{port}/optuna"
+        # the form of Optuna's docs (SQLAlchemy's default driver for it is psycopg 3)
+        yield f"postgresql://postgres@127.0.0.1:{port}/optuna"
     finally:
         _check([*as_user, programs["pg_ctl"], "-D", str(data), "-m", "immediate", "stop"])
         shutil.rmtree(folder, ignore_errors=True)
@@ -125,6 +128,142 @@ def test_two_workers_share_a_postgres_database(postgres_url: str, tmp_path: Path
     # an empty database: both workers also race to create Optuna's tables
     _run_workers(postgres_url, tmp_path)
     _assert_trials_add_up(optuna.load_study(study_name=STUDY, storage=postgres_url), 4)
+
+
+# one trial of 64 steps, in-process
+ONE_TRIAL = [*WORKER[: WORKER.index("--n-trials")], "--n-trials", "1", "-n", "64", *WORKER[WORKER.index("--n-evaluations") :]]
+
+
+def _sampled_only(self: Any, trial: optuna.Trial) -> float:
+    """The zoo's objective without its training: the trial's parameters sampled, a constant value."""
+    import rl_zoo3.exp_manager
+
+    rl_zoo3.exp_manager.HYPERPARAMS_SAMPLER[self.algo](trial, self.n_actions, self.n_envs, {})
+    return 0.0
+
+
+@pytest.fixture
+def no_training(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Trials that sample their parameters and train nothing; ``train`` saves the untrained model."""
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    monkeypatch.setattr(ExperimentManager, "objective", _sampled_only)
+    monkeypatch.setattr(ExperimentManager, "learn", lambda self, model: None)
+
+
+def _hide(monkeypatch: pytest.MonkeyPatch, modules: tuple[str, ...]) -> None:
+    """Make ``import NAME`` fail for each module (a driver not installed)."""
+    for name in modules:
+        monkeypatch.setitem(sys.modules, name, None)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    "scheme, hidden",
+    [
+        ("postgresql", ()),  # psycopg 3, the `postgres` extra
+        ("postgresql+psycopg", ()),
+        ("postgresql+psycopg2", ("psycopg2",)),  # the README's former spelling with only the extra installed
+        ("postgresql", ("psycopg",)),  # the former extra (psycopg2 only) installed
+        ("postgresql+psycopg2", ("psycopg",)),
+    ],
+)
+def test_postgres_url_forms(
+    scheme: str,
+    hidden: tuple[str, ...],
+    postgres_url: str,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture,
+    no_training: None,
+) -> None:
+    """Every spelling of a PostgreSQL URL trains a trial with whichever of psycopg 3 and psycopg2 is installed."""
+    _hide(monkeypatch, hidden)
+    url, study_name = postgres_url.replace("postgresql://", f"{scheme}://"), f"{scheme}-{'-'.join(hidden)}"
+    main([*ONE_TRIAL, "--study-name", study_name, "--storage", url, "-f", str(tmp_path / "logs")])
+    capsys.readouterr()
+    monkeypatch.undo()
+    study = optuna.load_study(study_name=study_name, storage=postgres_url)
+    assert [trial.state for trial in study.trials] == [TrialState.COMPLETE]
+
+
+@pytest.mark.parametrize(
+    "storage, hidden, message",
+    [
+        ("postgresql://u@127.0.0.1/db", ("psycopg", "psycopg2"), "pip install 'sb3-course[postgres]'"),
+        ("postgresql+psycopg2://u@127.0.0.1/db", ("psycopg", "psycopg2"), "pip install 'sb3-course[postgres]'"),
+        ("postgresql+pg8000://u@127.0.0.1/db", ("pg8000",), "its driver pg8000 is not installed"),
+        ("mysql://u@127.0.0.1/db", ("MySQLdb",), "its driver mysqldb is not installed"),
+        ("postgress://u@127.0.0.1/db", (), "unknown database 'postgress', did you mean 'postgresql'?"),
+        ("sqlite3:///study.db", (), "unknown database 'sqlite3', did you mean 'sqlite'?"),
+        ("study.journal", (), "a journal file's name ends in .log"),
+        ("logs/study.db", (), "a journal file's name ends in .log"),
+        ("", (), "expected a journal file PATH.log or a database URL"),
+    ],
+)
+def test_bad_storage_is_one_line(
+    storage: str, hidden: tuple[str, ...], message: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys
+) -> None:
+    """A storage that cannot be opened as written: one line naming it and what to install or write, before any env."""
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    def no_env(*args: Any, **kwargs: Any) -> None:
+        raise RuntimeError("an env was made")
+
+    monkeypatch.setattr(ExperimentManager, "create_envs", no_env)
+    monkeypatch.chdir(tmp_path)
+    _hide(monkeypatch, hidden)
+    with pytest.raises(SystemExit) as exit_info:
+        main([*ONE_TRIAL, "--storage", storage, "-f", str(tmp_path / "logs")])
+    error = capsys.readouterr().err.strip().splitlines()
+    assert exit_info.value.code == 2 and len(error) == 1, error
+    assert error[0].startswith(f"sb3-course train: error: Invalid --storage {storage!r}: "), error
+    assert message in error[0], error
+    assert not (tmp_path / "logs").exists()
+
+
+def test_unreachable_database_is_one_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys) -> None:
+    """A database that does not answer (nothing listens on the port): one line, the password hidden."""
+    monkeypatch.chdir(tmp_path)
+    storage = f"postgresql://user:secret@127.0.0.1:{_free_port()}/optuna"
+    with pytest.raises(SystemExit) as exit_info:
+        main([*ONE_TRIAL, "--storage", storage, "-f", str(tmp_path / "logs")])
+    error = capsys.readouterr().err.strip().splitlines()
+    assert exit_info.value.code == 2 and len(error) == 1, error
+    # (with the driver it was opened with)
+    shown = r"'postgresql(\+psycopg2?)?://user:\*\*\*@127.0.0.1:\d+/optuna'"
+    assert re.search(f"Invalid --storage {shown}: cannot open the database \\(", error[0]), error
+    assert "secret" not in error[0]
+
+
+def test_sqlite_file_in_a_new_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys, no_training: None) -> None:
+    """``sqlite:///a/b/study.db``: its folder is made, as the zoo makes a journal file's."""
+    monkeypatch.chdir(tmp_path)
+    main([*ONE_TRIAL, "--storage", "sqlite:///new/folder/study.db", "-f", str(tmp_path / "logs")])
+    capsys.readouterr()
+    study = optuna.load_study(study_name=STUDY, storage=f"sqlite:///{tmp_path}/new/folder/study.db")
+    assert [trial.state for trial in study.trials] == [TrialState.COMPLETE]
+
+
+def test_train_a_trial(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys, no_training: None) -> None:
+    """``--trial-id N`` trains with trial N's parameters, trial 0 too (the zoo skips a falsy trial id)."""
+    monkeypatch.chdir(tmp_path)
+    main([*ONE_TRIAL, "--storage", "study.log", "-f", "tuning"])
+    storage = optuna.storages.JournalStorage(JournalFileBackend("study.log"))
+    params = optuna.load_study(study_name=STUDY, storage=storage).trials[0].params
+    trial = [*ONE_TRIAL[: ONE_TRIAL.index("-optimize")], "-n", "64", "--storage", "study.log", "--study-name", STUDY]
+    main([*trial, "--trial-id", "0", "--eval-freq", "-1", "-f", "logs"])
+    config = yaml.load((tmp_path / "logs/reinforce/CartPole-v1_1/CartPole-v1/config.yml").read_text(), yaml.UnsafeLoader)
+    # (the yml entry's learning rate is the schedule 'lin_1e-2', the trial's a float)
+    assert dict(config)["learning_rate"] == params["learning_rate"], (config, params)
+    capsys.readouterr()
+    bad_ids = [("1", "Invalid --trial-id 1: study 'shared' has trials 0 to 0"), ("-1", "expected a trial number >= 0")]
+    for trial_id, message in bad_ids:
+        with pytest.raises(SystemExit):
+            main([*trial, "--trial-id", trial_id, "-f", "logs"])
+        assert message in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([*trial[: trial.index("--study-name")], "--study-name", "nope", "--trial-id", "0", "-f", "logs"])
+    assert "Invalid --study-name 'nope': no such study in --storage 'study.log'" in capsys.readouterr().err
 
 
 def test_seeds_per_trial(tmp_path: Path) -> None:

@@ -258,7 +258,7 @@ def test_off_policy_hook_shrinks_buffer(monkeypatch: pytest.MonkeyPatch) -> None
     from rl_zoo3.utils import ALGOS
     from stable_baselines3 import DQN
 
-    from sb3_course import cli_checks
+    from sb3_course import cli_files
 
     calls = []
 
@@ -268,13 +268,13 @@ def test_off_policy_hook_shrinks_buffer(monkeypatch: pytest.MonkeyPatch) -> None
             calls.append(kwargs)
 
     monkeypatch.setitem(ALGOS, "fake_off_policy", FakeAlgo)
-    monkeypatch.setattr(cli_checks, "OFF_POLICY", frozenset({"fake_off_policy"}))
+    monkeypatch.setattr(cli_files, "OFF_POLICY", frozenset({"fake_off_policy"}))
     # (--trust-pickle: the class's own load, called with buffer_size=1)
-    with cli_checks.checked_loading("fake_off_policy", ["--algo", "fake_off_policy", "--trust-pickle"]) as argv:
+    with cli_files.checked_loading("fake_off_policy", ["--algo", "fake_off_policy", "--trust-pickle"]) as argv:
         ALGOS["fake_off_policy"].load("model.zip", seed=0)
     assert argv == ["--algo", "fake_off_policy"]
     assert ALGOS["fake_off_policy"] is FakeAlgo
-    with cli_checks.checked_loading("dqn", ["--algo", "dqn", "--trust-pickle"]):
+    with cli_files.checked_loading("dqn", ["--algo", "dqn", "--trust-pickle"]):
         assert issubclass(ALGOS["dqn"], DQN)  # (the zoo passes buffer_size=1 itself to its own off-policy algorithms)
     assert ALGOS["dqn"] is DQN
     assert calls == [{"seed": 0, "buffer_size": 1}]

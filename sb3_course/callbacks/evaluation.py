@@ -9,6 +9,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, unwrap_vec_normalize
 
 from sb3_course.common.checks import require_bool, require_float, require_int
+from sb3_course.common.eval_bound import bound_eval_env, bound_eval_vec_env, resolve_eval_max_episode_steps
 from sb3_course.common.eval_env import first_env_spec, make_eval_env_like, sync_normalization
 
 __all__ = ["EvaluationCallback", "SolvedCallback"]
@@ -18,7 +19,9 @@ class EvaluationCallback(BaseCallback):
     """
     Base of the callbacks that evaluate the model every ``eval_freq`` calls on an eval env, given or built like the
     training env when training starts (:func:`sb3_course.common.eval_env.make_eval_env_like`, seeded with the model's
-    seed), with the training env's ``VecNormalize`` statistics synced before each evaluation.
+    seed), with the training env's ``VecNormalize`` statistics synced before each evaluation. An evaluation episode
+    of an env without a time limit of its own stops after ``eval_max_episode_steps`` steps, truncated, with a warning
+    (:mod:`sb3_course.common.eval_bound`).
 
     :param eval_freq: evaluate every ``eval_freq`` calls of the callback (env steps of the vec env, as SB3's
         ``EvalCallback``: ``eval_freq * n_envs`` timesteps)
@@ -26,6 +29,9 @@ class EvaluationCallback(BaseCallback):
     :param eval_env: the eval env (a ``gym.Env`` is wrapped in a ``DummyVecEnv``); None: built like the training env
     :param deterministic: evaluate the deterministic (greedy) actions
     :param verbose: 0 no output, 1 one line per evaluation
+    :param eval_max_episode_steps: the most steps of an evaluation episode where the eval env has no time limit of
+        its own; None: 10_000, or the launcher's ``--eval-max-episode-steps``. A given ``gym.Env``, or the sub-envs of
+        a given ``DummyVecEnv``, get the bound in place (beneath their ``Monitor``)
     """
 
     eval_env: VecEnv | None
@@ -37,6 +43,7 @@ class EvaluationCallback(BaseCallback):
         eval_env: gym.Env | VecEnv | None = None,
         deterministic: bool = True,
         verbose: int = 0,
+        eval_max_episode_steps: int | None = None,
     ):
         super().__init__(verbose=verbose)
         self.eval_freq = eval_freq
@@ -46,11 +53,15 @@ class EvaluationCallback(BaseCallback):
             require_int(self, name, 1)
         require_bool(self, "deterministic")
         require_int(self, "verbose", 0)
+        self.eval_max_episode_steps = resolve_eval_max_episode_steps(eval_max_episode_steps)
         if eval_env is not None and not isinstance(eval_env, (gym.Env, VecEnv)):
             raise ValueError(f"Invalid eval_env={eval_env!r}: expected a gym.Env, a VecEnv or None")
         if isinstance(eval_env, gym.Env):
             # as SB3's EvalCallback
-            eval_env = DummyVecEnv([lambda: eval_env])  # type: ignore[list-item, return-value]
+            bounded = bound_eval_env(eval_env, self.eval_max_episode_steps)
+            eval_env = DummyVecEnv([lambda: bounded])
+        elif eval_env is not None:
+            bound_eval_vec_env(eval_env, self.eval_max_episode_steps)
         self._given_eval_env = eval_env is not None
         self.eval_env = eval_env
         # the training env the eval env was built from (rebuilt when the model's env changes)
@@ -64,7 +75,7 @@ class EvaluationCallback(BaseCallback):
             if self._built_from is not training_env:
                 if self.eval_env is not None:
                     self.eval_env.close()
-                self.eval_env = make_eval_env_like(training_env, seed=self.model.seed)
+                self.eval_env = make_eval_env_like(training_env, self.model.seed, self.eval_max_episode_steps)
                 self._built_from = training_env
             return
         assert self.eval_env is not None
@@ -106,6 +117,8 @@ class SolvedCallback(EvaluationCallback):
     :param stop_training: stop training at the first evaluation that reaches the threshold
     :param deterministic: evaluate the deterministic (greedy) actions
     :param verbose: 0 no output, 1 a line when solved
+    :param eval_max_episode_steps: the most steps of an evaluation episode where the eval env has no time limit of
+        its own (see :class:`EvaluationCallback`); None: 10_000, or the launcher's ``--eval-max-episode-steps``
     """
 
     def __init__(
@@ -117,8 +130,9 @@ class SolvedCallback(EvaluationCallback):
         stop_training: bool = False,
         deterministic: bool = True,
         verbose: int = 0,
+        eval_max_episode_steps: int | None = None,
     ):
-        super().__init__(eval_freq, n_eval_episodes, eval_env, deterministic, verbose)
+        super().__init__(eval_freq, n_eval_episodes, eval_env, deterministic, verbose, eval_max_episode_steps)
         self.threshold = threshold
         self.stop_training = stop_training
         require_float(self, "threshold", allow_none=True, noun="number")

@@ -43,6 +43,9 @@ class QValueBiasCallback(EvaluationCallback):
     :param gamma: discount of the returns; None: the model's ``gamma``
     :param bootstrap_truncated: complete the return of an episode truncated by a time limit with the model's
         estimate at its final observation (default: cut it there)
+    :param eval_max_episode_steps: the most steps of an evaluation episode where the eval env has no time limit of
+        its own, a truncation too (see :class:`~sb3_course.callbacks.evaluation.EvaluationCallback`); None: 10_000, or
+        the launcher's ``--eval-max-episode-steps``
     """
 
     last_q_values: np.ndarray
@@ -57,8 +60,9 @@ class QValueBiasCallback(EvaluationCallback):
         verbose: int = 0,
         gamma: float | None = None,
         bootstrap_truncated: bool = False,
+        eval_max_episode_steps: int | None = None,
     ):
-        super().__init__(eval_freq, n_eval_episodes, eval_env, deterministic, verbose)
+        super().__init__(eval_freq, n_eval_episodes, eval_env, deterministic, verbose, eval_max_episode_steps)
         self.gamma = gamma
         self.bootstrap_truncated = bootstrap_truncated
         require_float(self, "gamma", 0.0, 1.0, allow_none=True)

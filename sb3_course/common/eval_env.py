@@ -25,6 +25,8 @@ from stable_baselines3.common.vec_env import (
 )
 from stable_baselines3.common.vec_env.stacked_observations import StackedObservations
 
+from sb3_course.common.eval_bound import bound_eval_env
+
 __all__ = ["first_env_spec", "make_eval_env_like", "rebuildable_spec", "sync_normalization"]
 
 _MONITOR_ENTRY_POINT = f"{Monitor.__module__}:{Monitor.__name__}"
@@ -162,20 +164,23 @@ def _mirror(wrapper: VecEnvWrapper, venv: VecEnv) -> VecEnv:
     return venv
 
 
-def make_eval_env_like(training_env: VecEnv, seed: int | None = None) -> VecEnv:
+def make_eval_env_like(training_env: VecEnv, seed: int | None = None, eval_max_episode_steps: int | None = None) -> VecEnv:
     """
     A one-env eval ``VecEnv`` built like ``training_env``, for callbacks that must work from a bare zoo yml entry
     (the zoo constructs them before any env exists). The gym env is re-made from the first sub-env's spec with its
     recorded wrappers, or copied from a ``DummyVecEnv`` where a wrapper's arguments are unknown; then a ``Monitor``,
     a ``DummyVecEnv``, and the training env's vec wrappers that change observations, mirrored (``VecNormalize``
     frozen, without reward normalization: sync its statistics before each evaluation with
-    :func:`sync_normalization`). The details, and when it refuses: docs/algorithms/callbacks.md.
+    :func:`sync_normalization`). The details, and when it refuses: docs/algorithms/callbacks.md. Where the env has no
+    time limit of its own, an episode stops after ``eval_max_episode_steps`` steps (:mod:`sb3_course.common.eval_bound`).
 
     :param training_env: the training env (``model.get_env()``)
     :param seed: seed of the eval env's first reset (None: not seeded)
+    :param eval_max_episode_steps: the bound; None: 10_000, or the launcher's ``--eval-max-episode-steps``
     :return: the eval env
     """
-    env = _make_single_env(training_env)
+    # beneath the Monitor (of a copied env), which then sees the cut episode end
+    env = bound_eval_env(_make_single_env(training_env), eval_max_episode_steps)
     if not is_wrapped(env, Monitor):
         env = Monitor(env)
     eval_env: VecEnv = DummyVecEnv([lambda: env])

@@ -16,13 +16,12 @@ import json
 import re
 import warnings
 import zipfile
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch as th
-from gymnasium import spaces
 from stable_baselines3.common import utils as sb3_utils
 from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
 from stable_baselines3.common.buffers import BaseBuffer
@@ -32,8 +31,8 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_course.common.models import ALGORITHM_PACKAGES, algorithm_classes
+from sb3_course.common.saved_fields import SERIALIZED, UnsafeFileError, is_pickle, plain_space, refuse, schedule
 
-SERIALIZED = ":serialized:"
 # run state that is reset before training anyway (``load(env=...)`` discards ``_last_obs`` too; SARSA's next actions
 # go with it): not restored
 RUN_STATE: tuple[str, ...] = ("_last_obs", "_last_episode_starts", "_last_original_obs", "_next_actions", "_next_states")
@@ -57,31 +56,8 @@ CLASS_MODULES: dict[type, tuple[str, ...]] = {
     th.nn.Module: ("torch.nn.modules.",),
     th.optim.Optimizer: ("torch.optim.",),
 }
-_NUMBER = r"[-+]?(?:inf|nan|(?:\d+\.?\d*|\.\d+)(?:e[-+]?\d+)?)"
 _FUNCTION = re.compile(r"<function ([\w.<>]+)\.\w+ at 0x[0-9a-f]+>")
 _CLASS = re.compile(r"<class '([\w.]+)'>")
-# schedules by the repr of their class: its pattern, and the class (rl_zoo3's ``lin_`` imported only if needed)
-_SCHEDULES: dict[str, tuple[re.Pattern[str], Callable[..., Any]]] = {
-    "ConstantSchedule": (re.compile(rf"ConstantSchedule\(val=({_NUMBER})\)"), sb3_utils.ConstantSchedule),
-    "LinearSchedule": (
-        re.compile(rf"LinearSchedule\(start=({_NUMBER}), end=({_NUMBER}), end_fraction=({_NUMBER})\)"),
-        sb3_utils.LinearSchedule,
-    ),
-    "SimpleLinearSchedule": (
-        re.compile(rf"SimpleLinearSchedule\(initial_value=({_NUMBER})\)"),
-        lambda value: importlib.import_module("rl_zoo3.utils").SimpleLinearSchedule(value),
-    ),
-}
-
-
-class UnsafeFileError(ValueError):
-    """A saved file that could only be loaded by un-pickling (running) what it holds."""
-
-
-def refuse(path: str | Path, key: str, why: str, fix: str | None = None) -> UnsafeFileError:
-    """:return: the error that refuses ``path`` because of its entry ``key`` (one line)"""
-    fix = fix or f"pass custom_objects={{{key.split('.')[0]!r}: ...}} to replace it"
-    return UnsafeFileError(f"Refusing {str(path)!r}: its entry {key!r} {why}; {fix}, or use .load() on a file you trust")
 
 
 def read_data(path: str | Path) -> dict[str, Any]:
@@ -96,69 +72,6 @@ def read_data(path: str | Path) -> dict[str, Any]:
     return data
 
 
-def _is_pickle(entry: Any) -> bool:
-    return isinstance(entry, dict) and SERIALIZED in entry
-
-
-def _numbers(path: Path, key: str, text: Any, shape: tuple[int, ...], dtype: np.dtype) -> np.ndarray:
-    """A numpy array from its ``str()``; a summarised one (``...``) only if every value shown is the same."""
-    left = re.sub(rf"{_NUMBER}|\.\.\.|[\[\]\s,]", "", str(text))
-    tokens = re.findall(_NUMBER, str(text))
-    summarised = "..." in str(text) and len(set(tokens)) == 1
-    if left or not tokens or (len(tokens) != int(np.prod(shape)) and not summarised):
-        raise refuse(path, key, f"holds bounds that cannot be read back ({str(text)[:40]!r})", "pass env=")
-    kind = int if dtype.kind in "iu" else float
-    values = [kind(token) for token in tokens]
-    return np.full(shape, values[0], dtype=dtype) if summarised else np.array(values, dtype=dtype).reshape(shape)
-
-
-def _plain_space(path: Path, key: str, entry: Any) -> spaces.Space:
-    """A Discrete / Box / MultiDiscrete / MultiBinary gymnasium space from the plain fields SB3 stores beside it."""
-    kind = str(entry.get(":type:", ""))[len("<class 'gymnasium.spaces.") : -2].rpartition(".")[2] if _is_pickle(entry) else ""
-    if kind not in ("Discrete", "Box", "MultiDiscrete", "MultiBinary"):
-        saved_type = entry.get(":type:") if _is_pickle(entry) else type(entry).__name__
-        raise refuse(path, key, f"is a {saved_type} space, rebuilt only from the env", "pass env=")
-    try:
-        dtype, shape = np.dtype(str(entry["dtype"])), tuple(int(size) for size in entry["_shape"])
-        if dtype.kind not in "iuf":
-            raise ValueError(f"dtype {dtype}")
-        if kind == "Discrete":
-            return spaces.Discrete(int(entry["n"]), start=int(entry["start"]), dtype=dtype)  # type: ignore[call-overload]
-        if kind == "MultiBinary":
-            return spaces.MultiBinary(int(entry["n"]) if isinstance(entry["n"], str) else entry["n"])
-        first, second = ("low", "high") if kind == "Box" else ("nvec", "start")
-        arrays = [_numbers(path, key, entry[field], shape, dtype) for field in (first, second)]
-    except (KeyError, TypeError, ValueError) as error:
-        if isinstance(error, UnsafeFileError):
-            raise
-        raise refuse(path, key, f"has unreadable plain fields ({error})", "pass env=") from error
-    if kind == "Box":
-        return spaces.Box(arrays[0], arrays[1], shape, dtype)  # type: ignore[arg-type]
-    return spaces.MultiDiscrete(arrays[0], dtype=dtype, start=arrays[1])
-
-
-def _schedule(path: Path, key: str, entry: dict[str, Any]) -> Any:
-    """A schedule from its plain fields: SB3's Constant / Linear / FloatSchedule, rl_zoo3's SimpleLinearSchedule."""
-    kind = entry.get(":type:", "")
-    name = kind.rpartition(".")[2].rstrip("'>")
-    fields = {
-        "ConstantSchedule": f"ConstantSchedule(val={entry.get('val')})",
-        "LinearSchedule": f"LinearSchedule(start={entry.get('start')}, end={entry.get('end')}, "
-        f"end_fraction={entry.get('end_fraction')})",
-        "SimpleLinearSchedule": f"SimpleLinearSchedule(initial_value={entry.get('initial_value')})",
-        "FloatSchedule": str(entry.get("value_schedule", "")),  # the repr of the schedule it wraps
-    }
-    module = kind[len("<class '") :].rpartition(".")[0]
-    if module not in ("stable_baselines3.common.utils", "rl_zoo3.utils") or name not in fields:
-        raise refuse(path, key, f"is a pickled {kind}")
-    for pattern, schedule_class in _SCHEDULES.values():
-        match = pattern.fullmatch(fields[name])
-        if match is not None:
-            schedule = schedule_class(*(float(value) for value in match.groups()))
-            return sb3_utils.FloatSchedule(schedule) if name == "FloatSchedule" else schedule
-    raise refuse(path, key, f"is a schedule stored only as a pickle ({fields[name][:60]!r})")
-
-
 def _class_fingerprint(entry: dict[str, Any]) -> tuple[Any, set[str]]:
     """The module of a class and the classes that own the functions of its ``__dict__``, as SB3 writes them."""
     owners = {match.group(1) for value in entry.values() for match in _FUNCTION.finditer(str(value))}
@@ -171,7 +84,7 @@ def saved_class(path: Path, key: str, entry: Any, allowed: Iterable[type]) -> ty
     :param allowed: the classes it may be
     :return: the one of ``allowed`` with the same module and methods
     """
-    if not _is_pickle(entry):
+    if not is_pickle(entry):
         raise refuse(path, key, "is not a class SB3 saved")
     fingerprint = _class_fingerprint(entry)
     found = {cls for cls in allowed if _class_fingerprint({"__module__": cls.__module__, **vars(cls)}) == fingerprint}
@@ -184,13 +97,14 @@ def saved_class(path: Path, key: str, entry: Any, allowed: Iterable[type]) -> ty
     return found.pop()
 
 
-def _named_class(path: Path, key: str, text: str) -> type:
+def named_class(path: Path, key: str, text: str) -> type:
     """A class written as ``"<class 'module.Name'>"``, imported only from the modules of ``CLASS_MODULES``."""
-    match = _CLASS.fullmatch(text)
+    match, cls = _CLASS.fullmatch(text), None
     module_name, _, name = match.group(1).rpartition(".") if match else ("", "", "")
     for base, prefixes in CLASS_MODULES.items():
         if module_name and any(module_name == prefix or module_name.startswith(prefix) for prefix in prefixes):
-            cls = getattr(importlib.import_module(module_name), name, None)
+            with contextlib.suppress(ImportError):
+                cls = getattr(importlib.import_module(module_name), name, None)
             if isinstance(cls, type) and issubclass(cls, base) and (cls.__module__, cls.__qualname__) == (module_name, name):
                 return cls
     raise refuse(path, key, f"names {text[:80]!r}, not an allowed class (torch layers and optimizers, SB3 extractors)")
@@ -198,15 +112,17 @@ def _named_class(path: Path, key: str, text: str) -> type:
 
 def _policy_kwargs(path: Path, entry: Any) -> dict[str, Any]:
     """``policy_kwargs``: plain JSON, or the plain fields of a pickled dict whose classes are allowed ones."""
-    if not _is_pickle(entry):
-        kwargs = dict(entry or {})
+    if not isinstance(entry, dict):
+        raise refuse(path, "policy_kwargs", f"is {str(entry)[:40]!r}, not a mapping")
+    if not is_pickle(entry):
+        kwargs = dict(entry)
     else:
         kwargs = {}
         for name, value in entry.items():
             if name in (":type:", SERIALIZED):
                 continue
             if isinstance(value, str) and value[:1] in "<{[(":
-                value = _named_class(path, f"policy_kwargs.{name}", value)
+                value = named_class(path, f"policy_kwargs.{name}", value)
             kwargs[name] = value
     kwargs.pop("device", None)
     net_arch = kwargs.get("net_arch")
@@ -215,7 +131,7 @@ def _policy_kwargs(path: Path, entry: Any) -> dict[str, Any]:
     return kwargs
 
 
-def _classes_in(module_names: Sequence[str], base: type) -> list[type]:
+def classes_in(module_names: Sequence[str], base: type) -> list[type]:
     """:return: the subclasses of ``base`` defined in those of the modules that are installed"""
     found = []
     for name in module_names:
@@ -230,7 +146,7 @@ def _classes_in(module_names: Sequence[str], base: type) -> list[type]:
 def policy_classes(algo_class: type[BaseAlgorithm]) -> list[type]:
     """:return: the policies of ``algo_class``: its aliases and the policies defined in its ``policies`` module"""
     package = algo_class.__module__.rpartition(".")[0]
-    return [*algo_class.policy_aliases.values(), *_classes_in([f"{package}.policies"], BasePolicy)]
+    return [*algo_class.policy_aliases.values(), *classes_in([f"{package}.policies"], BasePolicy)]
 
 
 def _stores_all_parameters(algo_class: type[BaseAlgorithm], data: dict[str, Any]) -> bool:
@@ -271,22 +187,22 @@ def _classes(
 
 def _rebuild(path: Path, key: str, entry: Any, data: dict[str, Any]) -> Any:
     """The value of one ``data`` entry, rebuilt from plain JSON; ``KeyError`` when it is to be left to the default."""
-    if not _is_pickle(entry) and key != "policy_kwargs":
+    if not is_pickle(entry) and key != "policy_kwargs":
         return entry
     if key in RUN_STATE:
         return None
     if key == "policy_kwargs":
         return _policy_kwargs(path, entry)
     if key in ("replay_buffer_class", "rollout_buffer_class"):
-        return saved_class(path, key, entry, _classes_in(BUFFER_MODULES, BaseBuffer))
-    if "Schedule'>" in entry.get(":type:", "") or key in RECOMPUTED:
+        return saved_class(path, key, entry, classes_in(BUFFER_MODULES, BaseBuffer))
+    if "Schedule'>" in str(entry.get(":type:", "")) or key in RECOMPUTED:
         try:
-            return _schedule(path, key, entry)
+            return schedule(path, key, entry)
         except UnsafeFileError:
             if key in RECOMPUTED:
                 raise KeyError(key) from None
             raise
-    if key == "target_entropy" and entry.get(":type:", "").startswith("<class 'numpy.float"):
+    if key == "target_entropy" and str(entry.get(":type:", "")).startswith("<class 'numpy.float"):
         # TQC's "auto" (a float given by the user is stored plain)
         return np.float32(-np.prod(data["action_space"].shape))
     if key in TRAINING_ONLY or key == "weights":  # ARS's weights: rebuilt from the policy's parameters after loading
@@ -294,7 +210,23 @@ def _rebuild(path: Path, key: str, entry: Any, data: dict[str, Any]) -> Any:
     raise refuse(path, key, f"exists only as a pickle ({entry.get(':type:', '?')})")
 
 
-def _is_code(algo_class: type, key: str) -> bool:
+def _kind(value: Any) -> str:
+    """:return: what a plain value is (``"a number"``, ``"True or False"``, ``"text"``), else the name of its type"""
+    if isinstance(value, bool):
+        return "True or False"
+    return "a number" if isinstance(value, (int, float)) else "text" if isinstance(value, str) else type(value).__name__
+
+
+def _check_kinds(path: Path, data: dict[str, Any], constructed: dict[str, Any], algo_class: type) -> None:
+    """Refuse a plain entry of another kind than the default the constructor set (None passes; numbers for text)."""
+    for key, value in data.items():
+        expected = _kind(constructed.get(key))
+        accepted = {expected, "NoneType", *(["a number"] if expected == "text" else [])}  # SB3's "auto" or a number
+        if key in constructed and expected in ("a number", "True or False", "text") and _kind(value) not in accepted:
+            raise refuse(path, key, f"is {str(value)[:40]!r}, where {algo_class.__name__} takes {expected}")
+
+
+def is_code(algo_class: type, key: str) -> bool:
     """Whether ``key`` names a method, property or dunder of ``algo_class``: a zip's data must not shadow it."""
     attribute = inspect.getattr_static(algo_class, key, None)
     return key.startswith("__") or callable(attribute) or isinstance(attribute, (property, classmethod, staticmethod))
@@ -305,7 +237,7 @@ def _rebuild_all(path: Path, data: dict[str, Any], given: dict[str, Any], env: A
     rebuilt = {}
     for key in SPACES:
         try:
-            rebuilt[key] = given[key] if key in given else _plain_space(path, key, data.get(key) or {})
+            rebuilt[key] = given[key] if key in given else plain_space(path, key, data.get(key) or {})
         except UnsafeFileError:
             if env is None:
                 raise
@@ -348,7 +280,7 @@ def safe_load(
     given again.
 
     :param path: the model zip (``.zip`` may be left out, as with ``load``)
-    :param env: the env to run it on (needed when the zip's spaces cannot be rebuilt, e.g. ``Dict`` observations)
+    :param env: the env to run it on (needed when the zip's spaces cannot be rebuilt, e.g. bounds numpy summarised)
     :param device: device to load it on
     :param algo: the algorithm (a name of sb3-course, SB3 or sb3-contrib, any case, e.g. ``"ppo"``, or a class);
         by default found from the saved policy class
@@ -377,19 +309,29 @@ def safe_load(
     device = sb3_utils.get_device(device)
     model = algo_class(policy=policy_class, env=env, device=device, _init_setup_model=False)  # type: ignore[call-arg]
     constructed = dict(model.__dict__)
-    model.__dict__.update({key: value for key, value in rebuilt.items() if not _is_code(algo_class, key)})
+    model.__dict__.update({key: value for key, value in rebuilt.items() if not is_code(algo_class, key)})
     # what SB3 never saves stays as the constructor set it (a crafted zip may hold it all the same)
     for key in set(model._excluded_save_params()) & set(rebuilt):
         del model.__dict__[key]
         model.__dict__.update({key: constructed[key]} if key in constructed else {})
     model.__dict__.update(kwargs)
-    model._setup_model()
-    _load_tensors(path, model, device)
-    if "weights" in defaulted and hasattr(model, "weights"):
-        # ARS: the flat vector of its policy's parameters
-        model.weights = th.nn.utils.parameters_to_vector(model.policy.parameters()).detach()
-    if model.use_sde:
-        model.policy.reset_noise()  # type: ignore[operator]
+    _check_kinds(
+        path, {key: entry for key, entry in data.items() if key not in given and not is_pickle(entry)}, constructed, algo_class
+    )
+    try:
+        model._setup_model()
+        _load_tensors(path, model, device)
+        if "weights" in defaulted and hasattr(model, "weights"):
+            # ARS: the flat vector of its policy's parameters
+            model.weights = th.nn.utils.parameters_to_vector(model.policy.parameters()).detach()
+        if model.use_sde:
+            model.policy.reset_noise()  # type: ignore[operator]
+    except UnsafeFileError:
+        raise
+    except Exception as error:  # a plain value the algorithm cannot be built from (an edited or corrupt zip)
+        raise ValueError(
+            f"Cannot rebuild a {algo_class.__name__} from {str(path)!r}: {type(error).__name__}: {error}"
+        ) from error
     left = sorted(set(defaulted) & set(TRAINING_ONLY))
     if left:
         warnings.warn(f"{str(path)!r} stores {', '.join(left)} only as a pickle: {algo_class.__name__}'s default is used "

@@ -17,13 +17,15 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from sb3_course.common.eval_bound import eval_max_episode_steps_default
 from sb3_course.compare import runs as run_lib
 from sb3_course.compare import stats
 from sb3_course.compare.executors import Executor, LocalExecutor, RayExecutor
-from sb3_course.compare.progress import StepProgress
+from sb3_course.compare.progress import RunsProgress, StepProgress
 from sb3_course.compare.random_scores import random_scores
 from sb3_course.compare.report import check, check_markdown, write_report
 from sb3_course.compare.summary import summarize
+from sb3_course.eval_limit import pop_eval_max_episode_steps
 
 # what compare sets itself in every run: a pass-through argument cannot change it
 _OWN_TRAIN_OPTIONS = ("--algo", "--env", "--seed", "-f", "--log-folder")
@@ -91,6 +93,20 @@ def _thresholds(parser: argparse.ArgumentParser, values: list[str], envs: list[s
     return thresholds
 
 
+def _random_scores(
+    parser: argparse.ArgumentParser, envs: list[str], out: Path, thresholds: dict[str, dict[str, Any]]
+) -> dict[str, dict[str, Any]]:
+    """:return: per env, the random policy's score (before training: a threshold equal to it cannot normalise)"""
+    scores = random_scores(envs, out)
+    for env in envs:
+        if thresholds[env]["value"] == scores[env]["mean"]:
+            parser.error(
+                f"the threshold of {env} ({thresholds[env]['value']:g}) is the random policy's mean return: normalised "
+                "scores (random 0, threshold 1) need another --threshold"
+            )
+    return scores
+
+
 def _executor(prog: str, args: argparse.Namespace) -> Executor:
     if args.executor == "local":
         return LocalExecutor(args.jobs)
@@ -129,8 +145,6 @@ def train_all(
     :param ships_results: whether the runs train elsewhere (Ray): then their log's last lines are written locally
     :return: the successful runs' results (in the order of ``specs``) and the failed runs'
     """
-    from tqdm import tqdm
-
     done: dict[run_lib.RunSpec, dict[str, Any]] = {}
     pending = []
     for spec in specs:
@@ -151,10 +165,16 @@ def train_all(
     if done:
         print(f"Reusing {len(done)} finished runs in {out / 'runs'}")
     failures = []
+    warned = False
+    progress = RunsProgress(len(pending))
     # per-run steps only where the runs' folders are here (Ray runs train in folders on the workers)
     steps = contextlib.nullcontext() if ships_results else StepProgress(pending)
-    with tqdm(total=len(pending), desc="runs", unit="run", disable=not pending) as progress, steps as step_progress:
-        for spec, result in executor.run(pending):
+    with contextlib.closing(progress), steps as step_progress:
+        for spec, result in executor.run(pending, on_start=progress.started):
+            if result.get("priority_warning") and not warned:
+                # the same cause for every run: said once, each run's result keeps it
+                _print_tail(f"warning: {result['priority_warning']}", [])
+                warned = True
             if step_progress is not None:
                 step_progress.finished(spec, result)
             folder = spec.folder(out)
@@ -172,8 +192,7 @@ def train_all(
                 result.pop("log_tail", None)
                 run_lib.write_result(folder, result)
                 done[spec] = result
-            progress.set_postfix_str(f"{spec.algo} {spec.env} seed {spec.seed}")
-            progress.update()
+            progress.finished(spec)
     return [done[spec] for spec in specs if spec in done], failures
 
 
@@ -240,6 +259,8 @@ def main(prog: str, argv: list[str]) -> None:
     """
     parser = _parser(prog)
     args, extra = parser.parse_known_args(argv)
+    # the runs' bound on an evaluation episode (passed on to train) bounds the random policy's episodes too
+    eval_bound = eval_max_episode_steps_default(pop_eval_max_episode_steps(prog, extra)[0])
     out, logged = Path(args.out), args.from_logs is not None
     if args.ray_address is not None and args.executor != "ray":
         parser.error("--ray-address needs --executor ray")
@@ -257,13 +278,20 @@ def main(prog: str, argv: list[str]) -> None:
     failures: list[dict[str, Any]] = []
     if logged:
         results = _logged_results(parser, args)
-        envs = list(dict.fromkeys(r["env"] for r in results))
+        # a run whose evaluations.npz holds no evaluation or cannot be read: failed, reported with the others
+        failures = [r for r in results if "error" in r]
+        results = [r for r in results if "error" not in r]
+        envs = list(dict.fromkeys(r["env"] for r in [*results, *failures]))
         thresholds = _thresholds(parser, args.threshold, envs)
+        with eval_bound:
+            scores = _random_scores(parser, envs, out, thresholds)
     else:
         _check_training_args(parser, args)
         envs = list(dict.fromkeys(args.envs))
         thresholds = _thresholds(parser, args.threshold, envs)
         executor = _executor(prog, args)
+        with eval_bound:
+            scores = _random_scores(parser, envs, out, thresholds)
         results, failures = train_all(_specs(args, extra), out, executor, ships_results=args.executor == "ray")
     data: dict[str, Any] = {
         "command": f"{prog} {shlex.join(argv)}",
@@ -279,7 +307,7 @@ def main(prog: str, argv: list[str]) -> None:
             "bootstrap_seed": args.bootstrap_seed,
         },
         "thresholds": thresholds,
-        "random_scores": random_scores(envs, out),
+        "random_scores": scores,
     }
     value_of = {env: threshold["value"] for env, threshold in thresholds.items()}
     data["summary"] = summarize(results, value_of, data["random_scores"], args.bootstrap_reps, args.bootstrap_seed)

@@ -1,5 +1,6 @@
 """
-The step progress bar of ``sb3-course compare`` for runs that train on this machine: each run's steps are read from
+The progress bars of ``sb3-course compare``: the runs bar (runs finished; how many train and how many wait for a CPU,
+queued and not started yet), and for runs that train on this machine the steps bar: each run's steps are read from
 its ``*.monitor.csv`` files (SB3's ``Monitor`` writes a row at the end of every training episode and flushes it), so
 the bar needs nothing from the training subprocesses and lags by at most one episode per env.
 """
@@ -14,6 +15,67 @@ from typing import Any
 from sb3_course.compare.runs import RunSpec
 
 POLL_SECONDS = 2.0
+
+
+def runs_status(training: int, waiting: int, last: str | None = None) -> str:
+    """
+    :param training: runs started and not finished
+    :param waiting: runs queued for a CPU, not started yet
+    :param last: the last run that finished
+    :return: the runs bar's postfix, e.g. ``2 training, 3 waiting for a CPU; last done: a2c CartPole-v1 seed 0``
+    """
+    text = f"{training} training" + (f", {waiting} waiting for a CPU" if waiting else "")
+    return text if last is None else f"{text}; last done: {last}"
+
+
+class RunsProgress:
+    """
+    The ``runs`` bar: runs finished out of ``total``, and in its postfix the runs training and those waiting for a
+    CPU. The executor says when each run starts (:meth:`started`, from any thread); a run that finishes without
+    having been said to start (a lost message) counts as started.
+
+    :param total: the runs to train
+    """
+
+    def __init__(self, total: int) -> None:
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, desc="runs", unit="run", disable=not total)
+        self.total = total
+        self._started: set[RunSpec] = set()
+        self._finished: set[RunSpec] = set()
+        self._last: str | None = None
+        self._lock = threading.Lock()
+        self._refresh()
+
+    def status(self) -> str:
+        """:return: the postfix text now (see :func:`runs_status`)"""
+        with self._lock:
+            training = len(self._started - self._finished)
+            waiting = self.total - len(self._started | self._finished)
+            return runs_status(training, waiting, self._last)
+
+    def started(self, spec: RunSpec) -> None:
+        """The run ``spec`` got a CPU and started training."""
+        with self._lock:
+            self._started.add(spec)
+        self._refresh()
+
+    def finished(self, spec: RunSpec) -> None:
+        """The run ``spec`` finished (successfully or not)."""
+        with self._lock:
+            self._started.add(spec)
+            self._finished.add(spec)
+            self._last = f"{spec.algo} {spec.env} seed {spec.seed}"
+        self.bar.update()
+        self._refresh()
+
+    def _refresh(self) -> None:
+        self.bar.set_postfix_str(self.status())
+
+    def close(self) -> None:
+        """Close the bar."""
+        self.bar.close()
 
 
 def steps_done(folder: Path) -> int:

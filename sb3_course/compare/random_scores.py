@@ -13,6 +13,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from sb3_course.common.eval_bound import bound_eval_env
+
 SHIPPED_ENVS = (
     "CartPole-v1",
     "Acrobot-v1",
@@ -30,14 +32,15 @@ FILE_NAME = "random_scores.json"
 def measure_random_score(env_id: str, n_episodes: int = N_EPISODES, seed: int = SEED) -> dict[str, Any]:
     """
     Play ``n_episodes`` episodes of uniformly random actions in ``gym.make(env_id)`` (the env as the zoo evaluates
-    it, time limit included), seeded: the first reset with ``seed``, the action space with ``seed``.
+    it, time limit included, or the evaluation bound where it has none), seeded: the first reset with ``seed``, the
+    action space with ``seed``.
 
     :param env_id: the environment id
     :param n_episodes: number of episodes
     :param seed: the seed
     :return: ``mean`` and ``std`` of the episode returns, ``n_episodes``, ``seed``
     """
-    env = gym.make(env_id)
+    env = bound_eval_env(gym.make(env_id))
     env.action_space.seed(seed)
     returns = []
     for episode in range(n_episodes):

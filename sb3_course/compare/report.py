@@ -2,6 +2,7 @@
 The outputs of ``sb3-course compare``: ``compare.md`` (the tables), ``compare.json`` (every number, per seed too),
 ``curves.png`` (evaluation curves: IQM over seeds with its 95% CI band, one panel per env), ``profile.png`` (the
 performance profile of the normalised scores), and the ``--check`` against a reference ``compare.json``.
+A number the summary has not (None: no run with a finite final return, a threshold never reached) is written ``-``.
 """
 
 import json
@@ -11,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from sb3_course.common.interrupt import atomic_path
+from sb3_course.compare.readers import finite_or_none
 
 
 def _number(value: float | None, digits: int = 1) -> str:
@@ -28,7 +30,30 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
 
 
 def _pair_rows(pairs: list[dict[str, Any]]) -> list[list[str]]:
-    return [[p["x"], p["y"], f"{p['p']:.2f} [{p['ci'][0]:.2f}, {p['ci'][1]:.2f}]"] for p in pairs]
+    return [[p["x"], p["y"], f"{_number(p['p'], 2)} [{_number(p['ci'][0], 2)}, {_number(p['ci'][1], 2)}]"] for p in pairs]
+
+
+def _notes(block: dict[str, Any]) -> list[str]:
+    """The runs the tables cannot show: no training episode, no final return, curves on fewer evaluations."""
+    notes = []
+    for algo, numbers in block["algos"].items():
+        notes += [
+            f"- {algo} seed {seed} finished no training episode (a budget shorter than an episode of each of its envs): "
+            "its evaluations count."
+            for seed in numbers.get("no_training_episode", [])
+        ]
+        notes += [
+            f"- {algo} seed {seed} has no final return (its last evaluation has no episode, or a return that is not "
+            "finite): left out of the final-return statistics."
+            for seed in numbers.get("no_final_return", [])
+        ]
+        curve = numbers["curve"]
+        if curve.get("evaluations_left_out"):
+            notes.append(
+                f"- {algo}: the curve is on the {len(curve['timesteps'])} evaluation timesteps that all "
+                f"{curve['n_seeds']} seeds share ({curve['evaluations_left_out']} evaluations of single seeds left out)."
+            )
+    return [*notes, ""] if notes else []
 
 
 def _env_section(env: str, block: dict[str, Any], source: str) -> list[str]:
@@ -60,16 +85,26 @@ def _env_section(env: str, block: dict[str, Any], source: str) -> list[str]:
     header = ["algo", "seeds", "final return IQM [95% CI]", "median", "mean"]
     header += [f"steps to {threshold:g}: median / IQM (seeds)", "stable (last 3 evals)", "wall-clock (s)", "fps"]
     lines += _table(header, rows)
+    lines += _notes(block)
     if block["probability_of_improvement"]:
         lines += ["Probability of improvement of the final return, P(X > Y) [95% CI]:", ""]
         lines += _table(["X", "Y", "P(X > Y)"], _pair_rows(block["probability_of_improvement"]))
     seed_rows = [
-        [algo, str(s["seed"]), _number(s["final_return"]), _number(s["steps_to_threshold"], 0), "yes" if s["stable"] else "no"]
+        [
+            algo,
+            str(s["seed"]),
+            _number(s["final_return"]),
+            _number(s["steps_to_threshold"], 0),
+            "yes" if s["stable"] else "no",
+            str(s.get("evaluations", "-")),
+            "-" if s.get("training_episodes") is None else str(s["training_episodes"]),
+        ]
         for algo, numbers in block["algos"].items()
         for s in numbers["per_seed"]
     ]
     lines += ["<details><summary>per seed</summary>", ""]
-    lines += _table(["algo", "seed", "final return", f"steps to {threshold:g}", "stable"], seed_rows)
+    header = ["algo", "seed", "final return", f"steps to {threshold:g}", "stable", "evaluations", "training episodes"]
+    lines += _table(header, seed_rows)
     return [*lines, "</details>", ""]
 
 
@@ -141,10 +176,13 @@ def plot_curves(summary: dict[str, Any], path: Path) -> None:
     for ax, (env, block) in zip(axes[0], envs.items(), strict=True):
         for algo, numbers in block["algos"].items():
             curve = numbers["curve"]
+            if not curve["timesteps"]:
+                continue
+            # None (a seed without a mean return there): a gap in the line
             plot_utils.plot_sample_efficiency_curve(
                 np.asarray(curve["timesteps"]),
-                {algo: np.asarray(curve["iqm"])},
-                {algo: np.asarray(curve["ci"])},
+                {algo: np.asarray(curve["iqm"], dtype=float)},
+                {algo: np.asarray(curve["ci"], dtype=float)},
                 algorithms=[algo],
                 colors=colors,
                 ax=ax,
@@ -196,7 +234,7 @@ _SAME_SETTINGS = ("n_timesteps", "eval_freq", "eval_episodes", "extra_args")
 def check(data: dict[str, Any], reference: dict[str, Any], reference_path: str) -> dict[str, Any]:
     """
     Compare with a reference ``compare.json``: an algorithm has dropped on an env when its final-return IQM is below
-    the lower bound of the reference's 95% CI.
+    the lower bound of the reference's 95% CI, or when it has none (no seed with a final return).
 
     :param data: the content of this comparison's ``compare.json``
     :param reference: the content of the reference's
@@ -216,6 +254,7 @@ def check(data: dict[str, Any], reference: dict[str, Any], reference_path: str) 
         for algo, numbers in block["algos"].items():
             if algo in reference_algos:
                 iqm, reference_final = numbers["final_return"]["iqm"], reference_algos[algo]["final_return"]
+                low = reference_final["ci"][0]
                 rows.append(
                     {
                         "env": env,
@@ -223,7 +262,8 @@ def check(data: dict[str, Any], reference: dict[str, Any], reference_path: str) 
                         "iqm": iqm,
                         "reference_iqm": reference_final["iqm"],
                         "reference_ci": reference_final["ci"],
-                        "dropped": iqm < reference_final["ci"][0],
+                        # no final return now, where the reference had one, is a drop too
+                        "dropped": low is not None and (iqm is None or iqm < low),
                     }
                 )
     return {"reference": reference_path, "rows": rows, "settings_differ": differ}
@@ -250,9 +290,11 @@ def check_markdown(result: dict[str, Any]) -> str:
 
 
 def _dumps(data: dict[str, Any]) -> str:
-    # indented, except each run on one line: their per-episode lists would take a line per number
-    head = json.dumps({key: value for key, value in data.items() if key != "runs"}, indent=1)
-    runs = ",\n  ".join(json.dumps(run) for run in data.get("runs", []))
+    # indented, except each run on one line: their per-episode lists would take a line per number; strict JSON, a
+    # non-finite number (a NaN or infinite return) written as null
+    data = finite_or_none(data)
+    head = json.dumps({key: value for key, value in data.items() if key != "runs"}, indent=1, allow_nan=False)
+    runs = ",\n  ".join(json.dumps(run, allow_nan=False) for run in data.get("runs", []))
     return head.removesuffix("\n}") + f',\n "runs": [\n  {runs}\n ]\n}}\n'
 
 

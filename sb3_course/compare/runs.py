@@ -5,9 +5,14 @@ its results collected as plain data (a JSON-serialisable dict), so that any exec
 A run's result holds the zoo's evaluations (``evaluations.npz``: timesteps and per-episode returns), the training
 episodes of its ``*.monitor.csv`` files, the wall-clock time and fps, the exit code, and the last lines of its log
 when it failed. ``result.json`` is written (atomically) only at the end of a successful run: a folder without one is
-a run that crashed or was killed.
+a run that crashed or was killed. A run that trained but finished no training episode (a budget shorter than an
+episode of each env) is a successful run with ``training_episodes`` 0: its evaluations count.
+
+The training subprocess runs at the nice value it is given (that of the user who started ``compare``), not at the one
+it would inherit from a Ray worker, which Ray starts at a lower priority.
 """
 
+import contextlib
 import datetime
 import json
 import os
@@ -16,16 +21,14 @@ import socket
 import subprocess
 import sys
 import time
-from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-import yaml
-
 from sb3_course.common.interrupt import atomic_path
+from sb3_course.common.safe_files import read_zoo_yaml
+from sb3_course.compare.readers import finite_or_none, read_evaluations, read_monitor
 
 RESULT_FILE = "result.json"
 LOG_FILE = "train.log"
@@ -87,25 +90,75 @@ def log_tail(path: Path, n_lines: int = LOG_TAIL_LINES) -> list[str]:
     return path.read_text(errors="replace").splitlines()[-n_lines:]
 
 
-def run_training(spec: RunSpec, folder: Path) -> dict[str, Any]:
+def current_niceness() -> int | None:
+    """:return: the nice value of the calling thread (what a subprocess it starts inherits), None where the OS has none"""
+    return os.getpriority(os.PRIO_PROCESS, 0) if hasattr(os, "getpriority") else None
+
+
+def _niceness_setter(niceness: int) -> Callable[[], None]:
+    """:return: the ``preexec_fn`` that sets the child's nice value, in the child before it runs the command"""
+
+    def set_niceness() -> None:
+        # lowering a nice value needs privileges: on EPERM the child keeps the inherited one, which the parent reads
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, 0, niceness)
+
+    return set_niceness
+
+
+def run_subprocess(command: list[str], log: Any, env: dict[str, str], niceness: int | None = None) -> tuple[int, int | None]:
+    """
+    Run ``command`` to its end at the nice value ``niceness``.
+
+    :param command: the command line
+    :param log: the open file that gets its stdout and stderr
+    :param env: its environment
+    :param niceness: its nice value (None: this thread's, inherited)
+    :return: its exit code and the nice value it ran at (None where the OS has none)
+    """
+    # only a different value needs a preexec_fn (which is not thread-safe: the local executor's threads never need it)
+    setter = None if niceness is None or niceness == current_niceness() else _niceness_setter(niceness)
+    with subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env, preexec_fn=setter) as process:
+        try:
+            ran_at = None
+            with contextlib.suppress(OSError):
+                # the child has run the preexec_fn: Popen returns once it started the command
+                ran_at = os.getpriority(os.PRIO_PROCESS, process.pid) if hasattr(os, "getpriority") else None
+            return process.wait(), ran_at
+        except BaseException:
+            process.kill()
+            raise
+
+
+def run_training(spec: RunSpec, folder: Path, niceness: int | None = None) -> dict[str, Any]:
     """
     Train one run in a subprocess (one thread), its output in ``FOLDER/train.log``, and collect its results.
 
     :param spec: the run
     :param folder: its log folder, created if needed (it should hold no earlier zoo run of the same algo and env)
-    :return: the result (see :func:`collect_zoo_run`), with ``returncode``, ``wall_s``, ``fps``, ``train_args``, and
+    :param niceness: the nice value to train at (None: this thread's)
+    :return: the result (see :func:`collect_zoo_run`), with ``returncode``, ``wall_s``, ``fps``, ``train_args``,
+        ``niceness`` (the one the training ran at), ``priority_warning`` when it could not be ``niceness``, and
         ``error`` + ``log_tail`` when the run failed
     """
     folder.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     start = time.perf_counter()
     with open(folder / LOG_FILE, "w") as log:
-        returncode = subprocess.run(train_command(spec, folder), stdout=log, stderr=subprocess.STDOUT, env=env).returncode
+        returncode, ran_at = run_subprocess(train_command(spec, folder), log, env, niceness)
     wall_s = time.perf_counter() - start
-    result: dict[str, Any] = {"algo": spec.algo, "env": spec.env, "seed": spec.seed}
+    result: dict[str, Any] = {"algo": spec.algo, "env": spec.env, "seed": spec.seed, "niceness": ran_at}
+    if niceness is not None and ran_at is not None and ran_at != niceness:
+        result["priority_warning"] = (
+            f"the training ran at nice value {ran_at}, not at compare's {niceness}: lowering a nice value needs "
+            "privileges (CAP_SYS_NICE, or a nice limit `ulimit -e` that allows it)"
+        )
     evaluations = sorted((folder / spec.algo).glob("*/evaluations.npz"))
     if returncode == 0 and len(evaluations) == 1:
-        result.update(collect_zoo_run(evaluations[0].parent))
+        try:
+            result.update(collect_zoo_run(evaluations[0].parent))
+        except ValueError as error:
+            result["error"] = str(error)
     elif returncode == 0:
         found = "none" if not evaluations else f"{len(evaluations)}"
         result["error"] = f"expected one evaluations.npz under {folder / spec.algo}, found {found} (is --eval-freq > -n?)"
@@ -130,31 +183,6 @@ def failed(spec: RunSpec, error: str) -> dict[str, Any]:
     return {"algo": spec.algo, "env": spec.env, "seed": spec.seed, "train_args": spec.train_args(), "error": error}
 
 
-class _ZooConfigLoader(yaml.SafeLoader):
-    """
-    Reads the zoo's ``args.yml`` / ``config.yml`` (dumps of ``OrderedDict``) without ``yaml.UnsafeLoader``:
-    ordered dicts and tuples are built, any other Python object is read as None.
-    """
-
-
-def _ordered_dict(loader: yaml.SafeLoader, node: yaml.SequenceNode) -> dict[str, Any]:
-    return OrderedDict((key, value) for key, value in loader.construct_sequence(node.value[0], deep=True))  # type: ignore[arg-type]
-
-
-_ZooConfigLoader.add_constructor("tag:yaml.org,2002:python/object/apply:collections.OrderedDict", _ordered_dict)
-_ZooConfigLoader.add_constructor(
-    "tag:yaml.org,2002:python/tuple",
-    lambda loader, node: tuple(loader.construct_sequence(node, deep=True)),  # type: ignore[arg-type]
-)
-_ZooConfigLoader.add_multi_constructor("tag:yaml.org,2002:python/", lambda loader, suffix, node: None)
-
-
-def read_zoo_yaml(path: Path) -> dict[str, Any]:
-    """:return: the content of a zoo ``args.yml`` / ``config.yml`` as a dict (see ``_ZooConfigLoader``)"""
-    with open(path) as file:
-        return dict(yaml.load(file, Loader=_ZooConfigLoader) or {})
-
-
 def collect_zoo_run(save_path: Path) -> dict[str, Any]:
     """
     Collect what one zoo run wrote in its folder ``<log folder>/<algo>/<env>_<k>``.
@@ -162,9 +190,12 @@ def collect_zoo_run(save_path: Path) -> dict[str, Any]:
     :param save_path: the zoo run's folder (holding ``evaluations.npz``, ``*.monitor.csv``, ``<env>/args.yml``)
     :return: ``algo``, ``env``, ``seed``, ``n_timesteps``, ``eval_freq``, ``eval_episodes`` (from the zoo's ``args.yml``
         and ``config.yml``), ``evaluations``
-        (``timesteps``, ``results``: one list of episode returns per evaluation, ``ep_lengths``) and ``monitor``
-        (the training episodes' ``returns``, ``lengths`` and ``t``, seconds since the start; only if the zoo wrote
-        monitor files), all as plain lists
+        (``timesteps``, ``results``: one list of episode returns per evaluation, ``ep_lengths``), ``monitor``
+        (the training episodes' ``returns``, ``lengths`` and ``t``, seconds since the start, and how many ``envs``
+        and ``envs_without_episode``; see :func:`~sb3_course.compare.readers.read_monitor`; only if the zoo wrote
+        monitor files), all as plain lists, ``training_episodes`` (None without monitor files), and ``error`` when
+        the file holds no evaluation
+    :raises ValueError: naming the file, when ``evaluations.npz`` is not one of the zoo's
     """
     (args_file,) = save_path.glob("*/args.yml")
     args = read_zoo_yaml(args_file)
@@ -173,12 +204,7 @@ def collect_zoo_run(save_path: Path) -> dict[str, Any]:
     n_timesteps = args.get("n_timesteps", -1)
     if n_timesteps is None or n_timesteps <= 0:
         n_timesteps = config.get("n_timesteps")
-    with np.load(save_path / "evaluations.npz") as data:
-        evaluations = {
-            "timesteps": data["timesteps"].tolist(),
-            "results": data["results"].tolist(),
-            "ep_lengths": data["ep_lengths"].tolist(),
-        }
+    evaluations = read_evaluations(save_path / "evaluations.npz")
     result: dict[str, Any] = {
         "algo": args["algo"],
         "env": args["env"],
@@ -188,22 +214,22 @@ def collect_zoo_run(save_path: Path) -> dict[str, Any]:
         "eval_episodes": args.get("eval_episodes"),
         "evaluations": evaluations,
     }
-    if any(save_path.glob("*.monitor.csv")):
-        from stable_baselines3.common.monitor import load_results
-
-        episodes = load_results(str(save_path))
-        result["monitor"] = {
-            "returns": episodes["r"].tolist(),
-            "lengths": episodes["l"].astype(int).tolist(),
-            "t": episodes["t"].round(3).tolist(),
-        }
+    monitor = read_monitor(save_path)
+    result["training_episodes"] = None if monitor is None else len(monitor["returns"])
+    if monitor is not None:
+        result["monitor"] = monitor
+    if not evaluations["timesteps"]:
+        result["error"] = f"{save_path / 'evaluations.npz'} holds no evaluation"
     return result
 
 
 def write_result(folder: Path, result: dict[str, Any]) -> None:
-    """Write ``FOLDER/result.json`` atomically (a temporary file, then a rename): it exists only when complete."""
+    """
+    Write ``FOLDER/result.json`` atomically (a temporary file, then a rename): it exists only when complete. Strict
+    JSON: a non-finite number (a NaN or infinite return) is written as null.
+    """
     with atomic_path(folder / RESULT_FILE) as temporary:
-        temporary.write_text(json.dumps(result, indent=1))
+        temporary.write_text(json.dumps(finite_or_none(result), indent=1, allow_nan=False))
 
 
 def read_result(folder: Path) -> dict[str, Any] | None:
@@ -226,17 +252,24 @@ def from_logs(folders: Sequence[Path]) -> list[dict[str, Any]]:
     several times, the latest zoo run is kept.
 
     :param folders: log folders
-    :return: one result per run; the wall-clock time is the monitor's (the last training episode's end)
+    :return: one result per run; the wall-clock time is the monitor's (the last training episode's end); a run whose
+        ``evaluations.npz`` holds no evaluation or cannot be read has an ``error``
     """
     latest: dict[tuple[str, str, int], tuple[float, dict[str, Any]]] = {}
     for folder in folders:
         for evaluations in sorted(Path(folder).rglob("evaluations.npz")):
             if not any(evaluations.parent.glob("*/args.yml")):
                 continue
-            result = collect_zoo_run(evaluations.parent)
+            try:
+                result = collect_zoo_run(evaluations.parent)
+            except ValueError as error:
+                # the run is known by its args.yml only: report it as failed, with the others
+                (args_file,) = evaluations.parent.glob("*/args.yml")
+                args = read_zoo_yaml(args_file)
+                result = {"algo": args["algo"], "env": args["env"], "seed": args["seed"], "error": str(error)}
             monitor = result.get("monitor")
             wall_s = monitor["t"][-1] if monitor and monitor["t"] else None
-            n_timesteps = result["n_timesteps"]
+            n_timesteps = result.get("n_timesteps")
             result.update(returncode=0, wall_s=wall_s, fps=n_timesteps / wall_s if wall_s and n_timesteps else None)
             result["log_folder"] = str(evaluations.parent)
             key = (result["algo"], result["env"], result["seed"])

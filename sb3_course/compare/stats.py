@@ -60,17 +60,29 @@ def _iqm(scores: np.ndarray) -> np.ndarray:
     return np.array([metrics.aggregate_iqm(scores)])
 
 
+def finite_runs(scores: np.ndarray | Sequence[Any]) -> np.ndarray:
+    """
+    :param scores: a matrix (runs x tasks), or a vector of runs on one task (None: no score)
+    :return: the matrix of the runs whose scores are all finite numbers (runs x tasks)
+    """
+    scores = np.asarray(scores, dtype=float)
+    scores = scores[:, None] if scores.ndim == 1 else scores
+    return scores[np.isfinite(scores).all(axis=1)]
+
+
 def iqm_with_ci(scores: np.ndarray, reps: int = REPS, seed: int = SEED) -> dict[str, Any]:
     """
-    :param scores: a matrix (runs x tasks), or a vector of runs on one task
+    :param scores: a matrix (runs x tasks), or a vector of runs on one task; a run with a non-finite score (NaN,
+        inf, None) is left out
     :param reps: bootstrap replications
     :param seed: seed of the resampling
     :return: ``iqm`` (the mean of the middle 50% of all scores: the 25% trimmed mean), ``ci`` ([lower, upper], 95%),
         ``median`` and ``mean`` (on one task: of the runs; on several: rliable's, of the tasks' mean scores),
-        ``n_runs``
+        ``n_runs`` (the runs used); the numbers are None when no run is left
     """
-    scores = np.asarray(scores, dtype=float)
-    scores = scores[:, None] if scores.ndim == 1 else scores
+    scores = finite_runs(scores)
+    if len(scores) == 0 or scores.shape[1] == 0:
+        return {"iqm": None, "ci": [None, None], "median": None, "mean": None, "n_runs": 0}
     point, interval = interval_estimate(scores, _iqm, reps=reps, seed=seed)
     one_task = scores.shape[1] == 1
     return {
@@ -94,14 +106,15 @@ def probability_of_improvement(
     Mann-Whitney U statistic over the number of pairs), averaged over tasks, with its bootstrap CI (the runs of X and
     of Y resampled independently).
 
-    :param scores_x: runs x tasks (or a vector of runs on one task)
+    :param scores_x: runs x tasks (or a vector of runs on one task); a run with a non-finite score is left out
     :param scores_y: runs x tasks (or a vector), the same tasks
     :param reps: bootstrap replications
     :param seed: seed of the resampling
-    :return: ``p`` and ``ci`` ([lower, upper])
+    :return: ``p`` and ``ci`` ([lower, upper]), None when X or Y has no run left
     """
-    scores_x, scores_y = (np.asarray(s, dtype=float) for s in (scores_x, scores_y))
-    scores_x, scores_y = (s[:, None] if s.ndim == 1 else s for s in (scores_x, scores_y))
+    scores_x, scores_y = finite_runs(scores_x), finite_runs(scores_y)
+    if len(scores_x) == 0 or len(scores_y) == 0:
+        return {"p": None, "ci": [None, None]}
     point, interval = interval_estimate([scores_x, scores_y], _probability_of_improvement, reps=reps, seed=seed)
     return {"p": float(point[0]), "ci": [float(interval[0, 0]), float(interval[1, 0])]}
 
@@ -161,9 +174,10 @@ def steps_to_threshold(timesteps: Sequence[int], mean_returns: Sequence[float] |
     :param timesteps: the evaluation timesteps
     :param mean_returns: the mean return of each evaluation
     :param threshold: the return to reach
-    :return: the first evaluation timestep whose mean return is >= threshold, None if none is
+    :return: the first evaluation timestep whose mean return is finite and >= threshold, None if none is
     """
-    reached = np.flatnonzero(np.asarray(mean_returns, dtype=float) >= threshold)
+    means = np.asarray(mean_returns, dtype=float)
+    reached = np.flatnonzero(np.isfinite(means) & (means >= threshold))
     return int(timesteps[reached[0]]) if len(reached) > 0 else None
 
 
@@ -172,10 +186,10 @@ def is_stable(mean_returns: Sequence[float] | np.ndarray, threshold: float, last
     :param mean_returns: the mean return of each evaluation
     :param threshold: the return to hold
     :param last: how many of the last evaluations must be at or above it (all of them when there are fewer)
-    :return: whether the run ends stable: its last ``last`` evaluations all >= threshold
+    :return: whether the run ends stable: its last ``last`` evaluations all finite and >= threshold
     """
     tail = np.asarray(mean_returns, dtype=float)[-last:]
-    return bool(len(tail) > 0 and np.all(tail >= threshold))
+    return bool(len(tail) > 0 and np.all(np.isfinite(tail) & (tail >= threshold)))
 
 
 def steps_summary(steps: Sequence[int | None]) -> dict[str, Any]:

@@ -51,17 +51,18 @@ def check_arguments(model: Any) -> None:
     require(model, valid_class, "replay_buffer_class", "None or a subclass of SB3's ReplayBuffer")
 
 
-def load_collector(spec: str | Path, device: th.device | str) -> BaseAlgorithm:
+def load_collector(spec: str | Path, device: th.device | str, trust: bool = False) -> BaseAlgorithm:
     """
     :param spec: ``"ALGO:PATH"`` or ``"PATH"`` of a saved model (see :func:`~sb3_course.common.models.load_collection_model`)
     :param device: device to load it on
+    :param trust: un-pickle the zip (FQI's ``allow_pickle``); by default it is loaded with ``safe_load``
     :return: the model, to act with
     """
     path = split_model_spec(spec)[1]
     if not path.is_file():
         raise ValueError(f"No saved model {str(path)!r}: collection_policy must be one of {COLLECTION_POLICIES}, "
                          "a model, or the path of a saved model ('ALGO:PATH' or 'PATH')")  # fmt: skip
-    return load_collection_model(spec, device)
+    return load_collection_model(spec, device, trust)
 
 
 def collector(model: Any) -> BaseAlgorithm:
@@ -72,7 +73,7 @@ def collector(model: Any) -> BaseAlgorithm:
         return model
     if model._collection_model is None:
         require_given(model, "collection_policy")
-        model._collection_model = load_collector(model.collection_policy, model.device)
+        model._collection_model = load_collector(model.collection_policy, model.device, model.allow_pickle)
     return model._collection_model
 
 

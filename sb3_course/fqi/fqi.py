@@ -74,8 +74,9 @@ class FQI(SavesRandomState, OffPolicyAlgorithm):
         SB3's TD3 (e.g. ``OrnsteinUhlenbeckActionNoise``); the epsilon-greedy random actions still apply on top
     :param dataset: offline dataset: a local Minari dataset id, a ``.pkl`` replay buffer path or a ``ReplayBuffer``;
         ``learn()`` then never steps the env, and one timestep is one gradient step
-    :param allow_pickle: read a ``.pkl`` dataset, which un-pickles (runs) it: only for a file you trust (not saved:
-        give it again to ``FQI.load``, with the ``dataset``, as a loaded model opens no file its zip names)
+    :param allow_pickle: read a ``.pkl`` dataset, and load a saved ``collection_policy`` with ``ALGO.load`` (by
+        default with ``safe_load``), which un-pickles (runs) them: only for files you trust (not saved: give it again
+        to ``FQI.load``, with the ``dataset``, as a loaded model opens no file its zip names)
     :param replay_buffer_class: Replay buffer class to use (not ``HerReplayBuffer``: FQI fits the stored transitions)
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation
     :param stats_window_size: Window size for the rollout logging

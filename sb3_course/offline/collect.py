@@ -7,6 +7,7 @@ import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_course.common.checks import require_dataset_id, require_float, require_int
+from sb3_course.common.obs import add_batch_dim
 
 
 def collect_dataset(
@@ -21,7 +22,7 @@ def collect_dataset(
 ) -> Any:
     """
     Run ``n_steps`` steps in ``env_id`` and record them with Minari's own ``DataCollector`` as a local dataset
-    (under ``MINARI_DATASETS_PATH``, default ``~/.minari/datasets``).
+    (under ``MINARI_DATASETS_PATH``, default ``~/.minari/datasets``), image observations as raw arrays.
 
     :param env_id: gymnasium env id
     :param dataset_id: Minari dataset id, ``namespace/name-vN`` (e.g. ``cartpole/dqn-v0``)
@@ -43,7 +44,8 @@ def collect_dataset(
     require_int(arguments, "seed", 0, 2**32 - 1)
     if dataset_id in minari.list_local_datasets():
         raise ValueError(f"A local Minari dataset {dataset_id!r} already exists: choose another id or delete it")
-    env = DataCollector(gym.make(env_id, **(env_kwargs or {})))
+    # raw arrays, as DatasetRecorderCallback and convert-buffer store them (Minari's default JPEG is lossy)
+    env = DataCollector(gym.make(env_id, **(env_kwargs or {})), jpeg_encoding=False)
     env.action_space.seed(seed)
     rng = np.random.default_rng(seed)
     obs, _ = env.reset(seed=seed)
@@ -51,7 +53,9 @@ def collect_dataset(
         if model is None or rng.random() < epsilon:
             action = env.action_space.sample()
         else:
-            action, _ = model.predict(obs, deterministic=True)
+            # a batch of one observation, then its action: what DummyVecEnv gives one env (an int for Discrete)
+            actions, _ = model.predict(add_batch_dim(obs), deterministic=True)
+            action = actions[0]
         obs, _, terminated, truncated, _ = env.step(action)
         if (terminated or truncated) and step < n_steps - 1:
             obs, _ = env.reset()

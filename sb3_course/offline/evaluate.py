@@ -12,6 +12,7 @@ import numpy as np
 from gymnasium import spaces
 from scipy import stats
 
+from sb3_course.common.eval_bound import DEFAULT_EVAL_MAX_EPISODE_STEPS, bound_eval_env
 from sb3_course.offline.fqe import FQE, FQEResult, mean_with_ci
 
 
@@ -27,26 +28,34 @@ class MonteCarloResult:
     n_episodes: int
 
 
-def discounted_returns(fqe: FQE, env_id: str, n_episodes: int, gamma: float, seed: int = 0) -> MonteCarloResult:
+def discounted_returns(
+    fqe: FQE, env_id: str, n_episodes: int, gamma: float, seed: int = 0, eval_max_episode_steps: int | None = None
+) -> MonteCarloResult:
     """
     Run the policy that ``fqe`` evaluates (the same actions: its probabilities, or its greedy action with
-    ``deterministic``) for ``n_episodes`` episodes.
+    ``deterministic``) for ``n_episodes`` episodes. Where the env has no time limit of its own, an episode stops
+    after ``eval_max_episode_steps`` steps, truncated, with a warning (:mod:`sb3_course.common.eval_bound`).
 
     :param fqe: the evaluation, whose policy is run
     :param env_id: the env the dataset comes from
     :param n_episodes: episodes to run
     :param gamma: discount factor
     :param seed: seed of the env's resets and of the sampled actions
+    :param eval_max_episode_steps: the bound; None: 10_000, or the launcher's ``--eval-max-episode-steps``
     :return: the mean of ``sum_t gamma^t r_t`` over the episodes, with its CI
     """
-    env = gym.make(env_id)
+    env = bound_eval_env(gym.make(env_id), eval_max_episode_steps)
     rng = np.random.default_rng(seed)
     returns = []
     for episode in range(n_episodes):
         obs, _ = env.reset(seed=seed + episode)
         total, discount, done = 0.0, 1.0, False
         while not done:
-            batch = {key: value[None] for key, value in obs.items()} if isinstance(obs, dict) else np.asarray(obs)[None]
+            batch = (
+                {key: np.asarray(value)[None] for key, value in obs.items()}
+                if isinstance(obs, dict)
+                else np.asarray(obs)[None]
+            )
             if isinstance(fqe.action_space, spaces.Discrete):
                 # a ~ pi(.|s), the probabilities FQE takes the expectation over
                 probs = fqe.policy_of(batch)[0].astype(np.float64)
@@ -74,6 +83,13 @@ def main(prog: str, argv: Sequence[str]) -> None:
     parser.add_argument("--allow-pickle", action="store_true", help="read a .pkl dataset, which runs what it holds")
     parser.add_argument("--env", help="also run each model in this env: Monte-Carlo discounted returns")
     parser.add_argument("--eval-episodes", type=int, default=20, help="episodes per model with --env")
+    parser.add_argument(
+        "--eval-max-episode-steps",
+        type=_positive_int,
+        default=DEFAULT_EVAL_MAX_EPISODE_STEPS,
+        metavar="N",
+        help="with --env, stop an episode after N steps where the env has no time limit of its own (truncated)",
+    )
     parser.add_argument("--gamma", type=float, default=0.99)
     parser.add_argument("--n-iterations", type=int, default=500)
     parser.add_argument("--gradient-steps", type=int, default=50)
@@ -96,7 +112,9 @@ def main(prog: str, argv: Sequence[str]) -> None:
         estimates.append(fqe.fit())
         line = f"{path}: FQE {_interval(estimates[-1])} over {estimates[-1].n_episodes} initial states"
         if args.env is not None:
-            returns.append(discounted_returns(fqe, args.env, args.eval_episodes, args.gamma, args.seed))
+            returns.append(
+                discounted_returns(fqe, args.env, args.eval_episodes, args.gamma, args.seed, args.eval_max_episode_steps)
+            )
             line += f" | Monte-Carlo {_interval(returns[-1])} over {args.eval_episodes} episodes"
         print(line, flush=True)
     if len(args.model) > 1:
@@ -109,6 +127,17 @@ def main(prog: str, argv: Sequence[str]) -> None:
             else:
                 rho = stats.spearmanr(fqe_values, mc_values).statistic
                 print(f"Spearman rank correlation of FQE with the Monte-Carlo returns: {rho:.3f}")
+
+
+def _positive_int(text: str) -> int:
+    """argparse's type of ``--eval-max-episode-steps``: an error naming the value unless it is an integer >= 1"""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return value
 
 
 def _interval(result: FQEResult | MonteCarloResult) -> str:

@@ -12,7 +12,8 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.policies import ContinuousCritic
 from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, FlattenExtractor, NatureCNN
-from stable_baselines3.common.utils import get_device, obs_as_tensor, set_random_seed
+from stable_baselines3.common.type_aliases import Schedule
+from stable_baselines3.common.utils import LinearSchedule, get_device, obs_as_tensor, set_random_seed, update_learning_rate
 from stable_baselines3.dqn.policies import QNetwork
 from torch.nn import functional as F
 
@@ -23,6 +24,7 @@ from sb3_course.common.checks import (
     require_choice,
     require_float,
     require_int,
+    require_lr,
     require_seed,
 )
 from sb3_course.common.obs import Observation, first_array, map_obs, take
@@ -34,6 +36,8 @@ from sb3_course.offline.datasets import load_dataset
 __all__ = ["FQE", "FQEResult", "episode_starts", "mean_with_ci"]
 
 LOSSES = ("mse", "huber")
+# n_iterations=None: this many horizons 1 / (1 - gamma) of backups (500 iterations with gamma=0.99)
+HORIZONS = 5
 
 
 @dataclass
@@ -86,8 +90,10 @@ class FQE:
     Fitted Q Evaluation (FQE; Le, Voloshin & Yue 2019): FQI's machinery with the max replaced by the evaluated policy.
     ``n_iterations`` (K) times, the targets ``y_i = r_i + gamma (1 - terminated_i) E_{a' ~ pi(.|s'_i)} Q(s'_i, a')``
     of the current iterate are computed once for the whole dataset and frozen, and ``gradient_steps`` (S) minibatch
-    steps regress the Q-network (warm-started from the previous iterate) on them. The fixed point is ``Q^pi``, so a
-    dataset recorded by any policy ranks candidate policies without running them. Discrete actions: the expectation
+    steps regress the Q-network (warm-started from the previous iterate) on them; over the iterations the learning
+    rate decays and the minibatches grow, so that the regression's noise, which a constant step size leaves in every
+    iterate, fades out by the last one. The fixed point is ``Q^pi``, so a dataset recorded by any policy ranks
+    candidate policies without running them. Discrete actions: the expectation
     is over the policy's own probabilities (a stochastic policy is evaluated as the policy it is; a value-based
     model's greedy policy is deterministic); Box actions: its deterministic action, or the mean over sampled ones.
 
@@ -96,11 +102,18 @@ class FQE:
     :param dataset: a replay buffer, a local Minari dataset id, or a saved buffer's path (see
         ``sb3_course.offline.load_dataset``)
     :param gamma: discount factor
-    :param n_iterations: K, frozen-target iterations
+    :param n_iterations: K, frozen-target iterations; None: ``round(5 / (1 - gamma))``, five horizons of backups (500
+        with ``gamma=0.99``), so that the bias ``gamma^K Q`` left from the initial Q-network is under 1%
     :param gradient_steps: S, minibatch steps per iteration
-    :param batch_size: transitions per minibatch
-    :param learning_rate: Adam's learning rate
-    :param net_arch: hidden layers of the Q-network
+    :param batch_size: transitions per minibatch at the first iteration
+    :param final_batch_size: transitions per minibatch at the last iteration: the batch grows linearly from
+        ``batch_size`` over the iterations, and with the decaying learning rate the regression's noise fades out
+        where it stays in the estimate, in the last iterations; None: ``batch_size`` throughout
+    :param learning_rate: Adam's learning rate: a float is the first iteration's, decayed linearly over the iterations
+        (``learning_rate * (1 - k / K)`` at iteration ``k``); a schedule (a function of the progress remaining, 1 at
+        the first iteration, as SB3's) is used as it is, e.g. ``stable_baselines3.common.utils.ConstantSchedule``
+    :param net_arch: hidden layers of the Q-network; None: ``[64, 64]`` for Discrete actions (SB3's DQN), ``[256,
+        256]`` for Box actions (SB3's SAC)
     :param loss: ``"mse"`` (the regression of the paper) or ``"huber"``
     :param max_grad_norm: gradient clipping
     :param deterministic: Discrete actions: evaluate the model's greedy action (``predict(deterministic=True)``)
@@ -120,10 +133,11 @@ class FQE:
         model: BaseAlgorithm | str | Path,
         dataset: ReplayBuffer | str | Path,
         gamma: float = 0.99,
-        n_iterations: int = 500,
+        n_iterations: int | None = None,
         gradient_steps: int = 50,
         batch_size: int = 256,
-        learning_rate: float = 1e-3,
+        final_batch_size: int | None = 1024,
+        learning_rate: float | Schedule = 1e-3,
         net_arch: list[int] | None = None,
         loss: str = "mse",
         max_grad_norm: float = 10.0,
@@ -136,17 +150,22 @@ class FQE:
         seed: int | None = None,
         device: th.device | str = "auto",
     ):
-        self.gamma, self.n_iterations, self.gradient_steps = gamma, n_iterations, gradient_steps
-        self.batch_size, self.learning_rate, self.loss, self.max_grad_norm = batch_size, learning_rate, loss, max_grad_norm
+        self.gamma, self.gradient_steps = gamma, gradient_steps
+        self.batch_size, self.final_batch_size = batch_size, final_batch_size
+        self.learning_rate, self.loss, self.max_grad_norm = learning_rate, loss, max_grad_norm
         self.epsilon, self.n_action_samples, self.target_batch_size = epsilon, n_action_samples, target_batch_size
         self.deterministic, self.allow_pickle, self.seed, self.algo = deterministic, allow_pickle, seed, algo
-        self._check_arguments(net_arch)
+        self._check_arguments(net_arch, n_iterations)
+        self.n_iterations = round(HORIZONS / (1.0 - gamma)) if n_iterations is None else n_iterations
+        # a float: decayed linearly over the iterations (the schedule of progress remaining 1 -> 0)
+        self.lr_schedule: Schedule = learning_rate if callable(learning_rate) else LinearSchedule(learning_rate, 0.0, 1.0)
         self.device = get_device(device)
         self.model = model if isinstance(model, BaseAlgorithm) else safe_load(model, device=self.device, algo=algo)
         self.observation_space, self.action_space = self.model.observation_space, self.model.action_space
         if not isinstance(self.action_space, spaces.Discrete | spaces.Box):
             raise UnsupportedSpaceError(f"FQE evaluates policies with Discrete or Box actions, not {self.action_space}")
-        self.net_arch = [256, 256] if net_arch is None else net_arch
+        default_arch = [64, 64] if isinstance(self.action_space, spaces.Discrete) else [256, 256]
+        self.net_arch = default_arch if net_arch is None else net_arch
         self.buffer = load_dataset(dataset, self.observation_space, self.action_space, "cpu", allow_pickle=allow_pickle)
         self.data = Transitions.from_replay_buffer(self.buffer)
         self.data.check_finite()  # a NaN / inf in the dataset stops FQE before the fit
@@ -154,14 +173,19 @@ class FQE:
         if seed is not None:
             set_random_seed(seed, using_cuda=self.device.type == "cuda")
         self.q_net = self._make_q_net()
-        self.optimizer = th.optim.Adam(self.q_net.parameters(), lr=learning_rate)
+        self.optimizer = th.optim.Adam(self.q_net.parameters(), lr=self.lr_schedule(1.0))
         self.result: FQEResult | None = None
 
-    def _check_arguments(self, net_arch: list[int] | None) -> None:
+    def _check_arguments(self, net_arch: list[int] | None, n_iterations: int | None) -> None:
         require_float(self, "gamma", 0.0, 1.0, noun="discount factor")
-        for name in ("n_iterations", "gradient_steps", "batch_size", "target_batch_size"):
+        for name in ("gradient_steps", "batch_size", "target_batch_size"):
             require_int(self, name, 1)
-        require_float(self, "learning_rate", 0.0, low_open=True)
+        require_int(dict(n_iterations=n_iterations), "n_iterations", 1, allow_none=True)
+        require_int(self, "final_batch_size", 1, allow_none=True)
+        if n_iterations is None and self.gamma == 1.0:
+            raise ValueError("Invalid n_iterations=None with gamma=1.0: the number of iterations follows the horizon "
+                             "1 / (1 - gamma), infinite here; give n_iterations (an integer >= 1)")  # fmt: skip
+        require_lr(self, "learning_rate")
         require_choice(self, "loss", LOSSES)
         require_float(self, "max_grad_norm", 0.0, low_open=True, allow_inf=True)
         require_float(self, "epsilon", 0.0, 1.0, noun="probability")
@@ -265,31 +289,47 @@ class FQE:
         chunk = self.target_batch_size
         return np.concatenate([self.policy_of(take(observations, slice(i, i + chunk))) for i in range(0, n, chunk)])
 
+    def batch_size_at(self, iteration: int) -> int:
+        """:return: the minibatch size of iteration ``iteration`` (0-based): from ``batch_size`` to ``final_batch_size``"""
+        if self.final_batch_size is None or self.n_iterations == 1:
+            return self.batch_size
+        return round(self.batch_size + (self.final_batch_size - self.batch_size) * iteration / (self.n_iterations - 1))
+
     def fit(self) -> FQEResult:
         """
-        K frozen-target iterations of S regression steps each.
+        K frozen-target iterations of S regression steps each, the learning rate decaying and the batch growing.
 
         :return: the estimate of ``V^pi`` averaged over the dataset's initial states, with its bootstrap CI
         """
-        loss_fn = F.smooth_l1_loss if self.loss == "huber" else F.mse_loss
         # pi(.|s'_i) once: the policy is fixed
         next_policy = self._policy_in_chunks(self.data.next_observations)
         for iteration in range(self.n_iterations):
+            update_learning_rate(self.optimizer, self.lr_schedule(1.0 - iteration / self.n_iterations))
             targets = self.compute_targets(next_policy)
             check_targets(targets, when := f"FQE iteration {iteration}")  # one device sync per iteration
-            self.q_net.set_training_mode(True)
-            minibatches = sample_minibatches(self.data, targets, self.batch_size, self.gradient_steps, self._to_tensor)
-            for obs, actions, target_q in minibatches:
-                # one step towards argmin_phi sum_i loss(Q_phi(s_i, a_i), y_i)
-                loss = loss_fn(self._q(obs, actions), target_q)
-                self.optimizer.zero_grad()
-                loss.backward()
-                th.nn.utils.clip_grad_norm_(self.q_net.parameters(), self.max_grad_norm)
-                self.optimizer.step()
-            check_loss(loss.item(), when)  # the iteration's last loss: a NaN one makes every later one NaN
+            self.regress(targets, self.batch_size_at(iteration), when)
         self.q_net.set_training_mode(False)
         self.result = self._initial_state_value()
         return self.result
+
+    def regress(self, targets: th.Tensor, batch_size: int, when: str) -> None:
+        """
+        One iteration's regression: ``gradient_steps`` minibatch steps from the current Q-network (warm start).
+
+        :param targets: the frozen targets of the whole dataset
+        :param batch_size: transitions per minibatch
+        :param when: which iteration (for the error of a NaN loss)
+        """
+        loss_fn = F.smooth_l1_loss if self.loss == "huber" else F.mse_loss
+        self.q_net.set_training_mode(True)
+        for obs, actions, target_q in sample_minibatches(self.data, targets, batch_size, self.gradient_steps, self._to_tensor):
+            # one step towards argmin_phi sum_i loss(Q_phi(s_i, a_i), y_i)
+            loss = loss_fn(self._q(obs, actions), target_q)
+            self.optimizer.zero_grad()
+            loss.backward()
+            th.nn.utils.clip_grad_norm_(self.q_net.parameters(), self.max_grad_norm)
+            self.optimizer.step()
+        check_loss(loss.item(), when)  # the last loss: a NaN one makes every later one NaN
 
     def state_values(self, observations: Observation) -> np.ndarray:
         """:return: ``V^pi(s_i) = E_{a ~ pi(.|s_i)} Q^pi(s_i, a)`` of the fitted Q, shape ``(batch,)``"""
