@@ -26,19 +26,10 @@ from sb3_course.zoo import patched
 # constructor (read_hyperparameters, _preprocess_hyperparams, _preprocess_normalization, _preprocess_action_noise).
 # ``normalize_kwargs`` is not one: the zoo builds it from ``normalize``, and in a yml it would reach the constructor.
 ZOO_KEYS: dict[str, str | None] = {
-    "n_timesteps": "a number",
-    "policy": None,
-    "n_envs": "an integer",
-    "normalize": None,
-    "frame_stack": "an integer",
-    "env_wrapper": None,
-    "vec_env_wrapper": None,
-    "callback": None,
-    "monitor_kwargs": None,
-    "env_kwargs": None,
-    "noise_type": None,
-    "noise_std": "a number",
-}
+    "n_timesteps": "a number", "policy": None, "n_envs": "an integer", "normalize": None, "frame_stack": "an integer",
+    "env_wrapper": None, "vec_env_wrapper": None, "callback": None, "monitor_kwargs": None, "env_kwargs": None,
+    "noise_type": None, "noise_std": "a number",
+}  # fmt: skip
 # constructor parameters that the zoo passes itself, from these options
 LAUNCHER_SET = {"env": "--env", "seed": "--seed", "verbose": "--verbose", "device": "--device", "tensorboard_log": "-tb"}
 NOT_KEYS = ("self", "policy", "_init_setup_model", *LAUNCHER_SET)
@@ -105,6 +96,13 @@ NET_ARCH_KEYS = ("pi", "vf", "qf")
 POLICY_SET = ("self", "observation_space", "action_space", "lr_schedule")
 
 
+def did_you_mean(unknown: list[str], valid: list[str]) -> str:
+    """:return: ``": did you mean 'x'?"`` naming the valid names closest to the unknown ones (empty if none is close)"""
+    close = {name: match[0] for name in unknown if (match := get_close_matches(str(name), valid, 1))}
+    hint = " or ".join(f"{match!r}" + (f" for {name!r}" if len(unknown) > 1 else "") for name, match in close.items())
+    return f": did you mean {hint}?" if hint else ""
+
+
 def valid_keys(algo_class: type) -> list[str]:
     """
     :param algo_class: the algorithm of ``--algo``
@@ -144,11 +142,9 @@ def _unknown_keys(algo: str, algo_class: type, hyperparams: dict[str, Any], orig
     valid = valid_keys(algo_class)
     unknown = [key for key in hyperparams if key not in valid]
     if unknown:
-        close = {key: match[0] for key in unknown if (match := get_close_matches(key, valid, 1))}
-        hint = " or ".join(f"{match!r}" + (f" for {key!r}" if len(unknown) > 1 else "") for key, match in close.items())
         raise ValueError(
             f"Unknown hyperparameter{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} for --algo {algo} "
-            f"(from {', '.join(sorted({origin(key) for key in unknown}))}){f': did you mean {hint}?' if hint else ''} "
+            f"(from {', '.join(sorted({origin(key) for key in unknown}))}){did_you_mean(unknown, valid)} "
             f"Valid keys: {', '.join(valid)}"
         )
 
@@ -279,11 +275,9 @@ def _check_policy_kwargs(algo: str, algo_class: type, hyperparams: dict[str, Any
     valid = sorted(set().union(*keywords) - set(POLICY_SET))  # type: ignore[arg-type]
     unknown = [name for name in policy_kwargs if name not in valid]
     if unknown:
-        close = {name: match[0] for name in unknown if (match := get_close_matches(name, valid, 1))}
-        hint = " or ".join(f"{match!r}" + (f" for {name!r}" if len(unknown) > 1 else "") for name, match in close.items())
         raise ValueError(
             f"Unknown policy_kwargs key{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} for {policy} of "
-            f"--algo {algo} (from {where}){f': did you mean {hint}?' if hint else ''} Valid keys: {', '.join(valid)}"
+            f"--algo {algo} (from {where}){did_you_mean(unknown, valid)} Valid keys: {', '.join(valid)}"
         )
 
 
