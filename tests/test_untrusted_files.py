@@ -834,3 +834,11 @@ def test_replay_buffer_pkl_rebuilt_without_unpickling_code(tmp_path: Path, kind:
     with pytest.raises(UnsafeFileError, match=r"buffer\.pkl'.*un-pickles io\.open"):
         load_replay_buffer_pkl(payload_pickle(tmp_path / "buffer.pkl", tmp_path / "marker"))
     assert not (tmp_path / "marker").exists()
+
+
+@pytest.mark.parametrize("text", ["a: !!timestamp 0", "a: !!int x", "a: !!bool maybe", "a: !!float []", "- 1"])
+def test_malformed_config_yml_is_one_error_naming_the_file(tmp_path: Path, text: str) -> None:
+    # PyYAML builds a malformed tagged scalar with a built-in error (AttributeError for !!timestamp; found by make fuzz)
+    (tmp_path / "config.yml").write_text(text + "\n")
+    with pytest.raises(ValueError, match=re.escape(f"Invalid {str(tmp_path / 'config.yml')!r}")):
+        read_zoo_yaml(tmp_path / "config.yml")

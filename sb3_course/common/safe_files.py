@@ -118,8 +118,8 @@ def read_zoo_yaml(path: str | Path) -> dict[str, Any]:
             content = yaml.load(file, Loader=ZooYamlLoader)
     except UnsafeFileError:
         raise
-    except (yaml.YAMLError, ValueError, TypeError, IndexError, KeyError, RecursionError) as error:
-        # (PyYAML's ``!!int`` / ``!!bool`` of a malformed scalar raise the built-in errors, without the file)
+    except (yaml.YAMLError, ValueError, TypeError, IndexError, KeyError, AttributeError, RecursionError) as error:
+        # (PyYAML's ``!!int`` / ``!!bool`` / ``!!timestamp`` of a malformed scalar raise the built-in errors, without the file)
         raise ValueError(
             f"Invalid {str(path)!r}: not a YAML file the zoo wrote ({'; '.join(str(error).splitlines())})"
         ) from error
