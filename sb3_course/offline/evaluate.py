@@ -91,11 +91,12 @@ def main(prog: str, argv: Sequence[str]) -> None:
         help="with --env, stop an episode after N steps where the env has no time limit of its own (truncated)",
     )
     parser.add_argument("--gamma", type=float, default=0.99)
-    parser.add_argument("--n-iterations", type=int, default=500)
+    parser.add_argument("--n-iterations", type=int, default=None, help="K (default: FQE's, five horizons 1 / (1 - gamma))")
     parser.add_argument("--gradient-steps", type=int, default=50)
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--learning-rate", type=float, default=1e-3)
-    parser.add_argument("--net-arch", type=int, nargs="*", default=[256, 256], help="hidden layers of the Q-network")
+    parser.add_argument("--net-arch", type=int, nargs="*", default=None,
+                        help="hidden layers of the Q-network (default: FQE's, [64, 64] for Discrete actions)")  # fmt: skip
     parser.add_argument("--deterministic", action="store_true", help="evaluate the greedy action, not the probabilities")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="auto")

@@ -93,9 +93,9 @@ class FQE:
     steps regress the Q-network (warm-started from the previous iterate) on them; over the iterations the learning
     rate decays and the minibatches grow, so that the regression's noise, which a constant step size leaves in every
     iterate, fades out by the last one. The fixed point is ``Q^pi``, so a dataset recorded by any policy ranks
-    candidate policies without running them. Discrete actions: the expectation
-    is over the policy's own probabilities (a stochastic policy is evaluated as the policy it is; a value-based
-    model's greedy policy is deterministic); Box actions: its deterministic action, or the mean over sampled ones.
+    candidate policies without running them. Discrete actions: the expectation is over the policy's own probabilities
+    (a stochastic policy is evaluated as the policy it is; a value-based model's greedy policy is deterministic); Box
+    actions: its deterministic action, or the mean over sampled ones.
 
     :param model: the policy to evaluate: any SB3-family model, or the path of its saved zip (loaded without
         un-pickling, see ``sb3_course.safe_load``; ``algo`` names its algorithm when the zip cannot tell)
