@@ -21,7 +21,14 @@ from functools import partial
 from typing import Any, NoReturn
 
 from sb3_course.cli_checks import checked_hyperparameters
-from sb3_course.cli_errors import TRACEBACK_OPTION, one_line_usage_errors, pop_traceback, reported_errors, usage_error
+from sb3_course.cli_errors import (
+    TRACEBACK_OPTION,
+    one_line_usage_errors,
+    pop_option,
+    pop_traceback,
+    reported_errors,
+    usage_error,
+)
 from sb3_course.cli_files import check_dataset_id, check_saved_by, check_trained_agent, checked_loading, model_file
 from sb3_course.cli_options import checked_options
 from sb3_course.eval_limit import bounded_evaluation
@@ -109,7 +116,7 @@ def _pop_seeds_per_trial(prog: str, argv: list[str]) -> tuple[int | None, list[s
     names = ("--seeds-per-trial",)
     if argv and argv[-1] in names:
         usage_error(prog, "argument --seeds-per-trial: expected one integer K >= 1")
-    value, argv = _pop_option(argv, names)
+    value, argv = pop_option(argv, names)
     if value is None:
         return None, argv
     try:
@@ -167,36 +174,12 @@ def _record_video(prog: str, argv: list[str]) -> None:
         runpy.run_module("rl_zoo3.record_video", run_name="__main__", alter_sys=False)
 
 
-def _pop_option(argv: list[str], names: Sequence[str]) -> tuple[str | None, list[str]]:
-    """
-    Remove ``NAME VALUE`` / ``NAME=VALUE`` (last occurrence wins) from ``argv``.
-
-    :param argv: arguments
-    :param names: option spellings, e.g. ``("-o", "--output")``
-    :return: the value (None if absent) and the remaining arguments
-    """
-    value, rest, i = None, [], 0
-    while i < len(argv):
-        arg = argv[i]
-        if arg in names and i + 1 < len(argv):
-            value = argv[i + 1]
-            i += 2
-            continue
-        prefix = next((name for name in names if arg.startswith(f"{name}=")), None)
-        if prefix is not None:
-            value = arg[len(prefix) + 1 :]
-        else:
-            rest.append(arg)
-        i += 1
-    return value, rest
-
-
 def _plot_train(prog: str, argv: list[str]) -> None:
     from matplotlib import pyplot as plt
     from rl_zoo3.plots import plot_train
 
     # Our addition: the zoo's plot_train can only plt.show(), `-o/--output FILE` also saves the figure
-    output, argv = _pop_option(argv, ("-o", "--output"))
+    output, argv = pop_option(argv, ("-o", "--output"))
     show = plt.show
 
     def save_then_show(*args: Any, **kwargs: Any) -> None:

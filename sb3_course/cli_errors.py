@@ -59,6 +59,30 @@ def pop_traceback(argv: Sequence[str]) -> tuple[bool, list[str]]:
     return len(rest) != len(argv), rest
 
 
+def pop_option(argv: list[str], names: Sequence[str]) -> tuple[str | None, list[str]]:
+    """
+    Remove ``NAME VALUE`` / ``NAME=VALUE`` (last occurrence wins) from ``argv``.
+
+    :param argv: arguments
+    :param names: option spellings, e.g. ``("-o", "--output")``
+    :return: the value (None if absent) and the remaining arguments
+    """
+    value, rest, i = None, [], 0
+    while i < len(argv):
+        arg = argv[i]
+        if arg in names and i + 1 < len(argv):
+            value = argv[i + 1]
+            i += 2
+            continue
+        prefix = next((name for name in names if arg.startswith(f"{name}=")), None)
+        if prefix is not None:
+            value = arg[len(prefix) + 1 :]
+        else:
+            rest.append(arg)
+        i += 1
+    return value, rest
+
+
 def is_user_error(error: BaseException) -> bool:
     """:return: whether ``error`` is a user's mistake (see the module docstring), not a bug"""
     if isinstance(error, OSError) and not isinstance(error, ValueError):

@@ -11,7 +11,7 @@ from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
 from typing import Any
 
-from sb3_course.cli_errors import usage_error
+from sb3_course.cli_errors import pop_option, usage_error
 from sb3_course.common.eval_bound import (
     DEFAULT_EVAL_MAX_EPISODE_STEPS,
     bounded_env_factory,
@@ -31,18 +31,9 @@ def pop_eval_max_episode_steps(prog: str, argv: list[str]) -> tuple[int, list[st
     :param argv: the command's arguments
     :return: N (the default when absent) and the other arguments
     """
-    value, rest, i = None, [], 0
-    while i < len(argv):
-        if argv[i] == OPTION:
-            if i + 1 == len(argv):
-                usage_error(prog, f"argument {OPTION}: expected one integer N >= 1")
-            value, i = argv[i + 1], i + 2
-            continue
-        if argv[i].startswith(f"{OPTION}="):
-            value = argv[i][len(OPTION) + 1 :]
-        else:
-            rest.append(argv[i])
-        i += 1
+    if argv and argv[-1] == OPTION:
+        usage_error(prog, f"argument {OPTION}: expected one integer N >= 1")
+    value, rest = pop_option(argv, (OPTION,))
     if value is None:
         return DEFAULT_EVAL_MAX_EPISODE_STEPS, rest
     try:

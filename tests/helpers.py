@@ -4,11 +4,13 @@ the table of our algorithms the generic tests are parametrized over, toy envs, r
 hand-made offline dataset and the helpers that run the launcher in a subprocess.
 """
 
+import contextlib
 import copy
 import csv
 import os
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -638,3 +640,14 @@ def vec_env_of(env: VecEnv) -> DummyVecEnv:
     while not isinstance(env, DummyVecEnv):
         env = env.venv  # type: ignore[attr-defined]
     return env
+
+
+@contextlib.contextmanager
+def chdir(folder: Path) -> Iterator[None]:
+    """Work in ``folder`` for the block, in-process (``contextlib.chdir`` is Python 3.11's; we support 3.10)."""
+    previous = os.getcwd()
+    os.chdir(folder)
+    try:
+        yield
+    finally:
+        os.chdir(previous)

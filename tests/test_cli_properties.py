@@ -24,7 +24,7 @@ from unittest import mock
 import pytest
 import torch as th
 import yaml
-from helpers import ZOO_NAMES
+from helpers import ZOO_NAMES, chdir
 from hypothesis import event, given
 from hypothesis import strategies as st
 from stable_baselines3 import DQN
@@ -253,17 +253,6 @@ def command_lines(draw: st.DrawFn) -> list[str]:
 
 
 @contextlib.contextmanager
-def _chdir(folder: Path) -> Iterator[None]:
-    # (contextlib.chdir is Python 3.11's)
-    cwd = os.getcwd()
-    os.chdir(folder)
-    try:
-        yield
-    finally:
-        os.chdir(cwd)
-
-
-@contextlib.contextmanager
 def _stopped_before_any_env(folder: Path) -> Iterator[None]:
     """Run in ``folder``; a sentinel where each command would make its first env or train; torch's threads kept."""
     import rl_zoo3.enjoy
@@ -276,7 +265,7 @@ def _stopped_before_any_env(folder: Path) -> Iterator[None]:
     threads = th.get_num_threads()
     try:
         with (
-            _chdir(folder),
+            chdir(folder),
             mock.patch.dict(os.environ, {"MINARI_DATASETS_PATH": str(folder / "minari")}),
             mock.patch.object(ExperimentManager, "create_envs", _stop),
             mock.patch.object(rl_zoo3.enjoy, "create_test_env", _stop),

@@ -39,7 +39,7 @@ import optuna
 import pytest
 import yaml
 from gymnasium import spaces
-from helpers import output, run_module
+from helpers import chdir, output, run_module
 from test_tuning import postgres_url  # noqa: F401  # the module-scoped PostgreSQL server, started only if a cell asks
 
 from sb3_course.cli import main
@@ -356,16 +356,6 @@ def in_process_runs() -> Iterator[None]:
 Build = Callable[[Path], Outcome]
 
 
-@contextlib.contextmanager
-def _chdir(folder: Path) -> Iterator[None]:
-    previous = os.getcwd()
-    os.chdir(folder)
-    try:
-        yield
-    finally:
-        os.chdir(previous)
-
-
 @pytest.fixture(scope="session")
 def shared(tmp_path_factory: pytest.TempPathFactory) -> Callable[[str, Build], tuple[Path, Outcome]]:
     """
@@ -386,7 +376,7 @@ def shared(tmp_path_factory: pytest.TempPathFactory) -> Callable[[str, Build], t
             if not done.is_file():
                 shutil.rmtree(folder, ignore_errors=True)
                 folder.mkdir(parents=True)
-                with _chdir(folder), mock.patch.dict(os.environ, MINARI_DATASETS_PATH=str(root / "minari")):
+                with chdir(folder), mock.patch.dict(os.environ, MINARI_DATASETS_PATH=str(root / "minari")):
                     try:
                         outcome = build(folder)
                     except (Exception, Hung):

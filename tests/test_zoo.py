@@ -239,7 +239,8 @@ def test_default_conf_file() -> None:
 
 
 def test_with_default_conf() -> None:
-    from sb3_course.cli import _pop_option, _with_default_conf
+    from sb3_course.cli import _with_default_conf
+    from sb3_course.cli_errors import pop_option
     from sb3_course.zoo import default_conf_file
 
     ours = ["--conf-file", str(default_conf_file("reinforce"))]
@@ -249,9 +250,9 @@ def test_with_default_conf() -> None:
         assert _with_default_conf(["--algo", "reinforce", *given]) == ["--algo", "reinforce", *given]
     assert _with_default_conf(["--algo", "dqn"]) == ["--algo", "dqn"]
     assert _with_default_conf(["--algo"]) == ["--algo"]
-    assert _pop_option(["-a", "x", "-o", "f.png", "-w", "5"], ("-o", "--output")) == ("f.png", ["-a", "x", "-w", "5"])
-    assert _pop_option(["--output=f.png"], ("-o", "--output")) == ("f.png", [])
-    assert _pop_option(["-a", "x"], ("-o", "--output")) == (None, ["-a", "x"])
+    assert pop_option(["-a", "x", "-o", "f.png", "-w", "5"], ("-o", "--output")) == ("f.png", ["-a", "x", "-w", "5"])
+    assert pop_option(["--output=f.png"], ("-o", "--output")) == ("f.png", [])
+    assert pop_option(["-a", "x"], ("-o", "--output")) == (None, ["-a", "x"])
 
 
 def test_off_policy_hook_shrinks_buffer(monkeypatch: pytest.MonkeyPatch) -> None:
