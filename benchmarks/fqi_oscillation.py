@@ -45,7 +45,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize, sync_envs_nor
 
 from sb3_course import FQI
 from sb3_course.common.transitions import Transitions
-from sb3_course.zoo import shipped_conf_file
+from sb3_course.launcher.zoo import shipped_conf_file
 
 ENV_ID = "CartPole-v1"
 N_PROBE = 5000
@@ -76,10 +76,10 @@ class ProbedFQI(FQI):
     fit_lr_decay = False  # experimental: the learning rate decays linearly to 0 within each iteration's fit
     averaging_ramp = 0.0  # experimental: iterate_averaging grows linearly from 0 to this over the run
 
-    def train(self, *args: Any, **kwargs: Any) -> bool:  # type: ignore[override]
+    def train(self, gradient_steps: int, batch_size: int) -> None:
         if self.averaging_ramp:
             self.iterate_averaging = self.averaging_ramp * (1.0 - self._current_progress_remaining)
-        return super().train(*args, **kwargs)
+        super().train(gradient_steps, batch_size)
 
     def _setup_model(self) -> None:
         super()._setup_model()

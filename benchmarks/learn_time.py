@@ -23,7 +23,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_course import FQI
-from sb3_course.zoo import shipped_conf_file
+from sb3_course.launcher.zoo import shipped_conf_file
 
 ENV_ID = "CartPole-v1"
 ALGOS: dict[str, type[BaseAlgorithm]] = {"fqi": FQI, "dqn": DQN}

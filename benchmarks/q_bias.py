@@ -23,7 +23,7 @@ from typing import Any
 
 import yaml
 
-from sb3_course.zoo import shipped_conf_file
+from sb3_course.launcher.zoo import shipped_conf_file
 
 LINE = re.compile(r"Eval num_timesteps=(\d+), Q bias=(-?[\d.]+) \+/- ([\d.]+), Q mean=(-?[\d.]+)")
 

@@ -5,7 +5,7 @@ Soak test: resident memory of long runs of REINFORCE and FQI on CartPole-v1, whi
 
 Each algorithm runs in its own fresh Python process (so one run's memory does not count in the other's) with its
 shipped CartPole-v1 hyperparameters (``hyperparams/reinforce.yml`` and ``hyperparams/fqi.yml``, through
-:func:`sb3_course.zoo.shipped_conf_file`; ``n_timesteps`` replaced by the step budget), one torch thread, ``cpu``.
+:func:`sb3_course.launcher.zoo.shipped_conf_file`; ``n_timesteps`` replaced by the step budget), one torch thread, ``cpu``.
 A callback reads the process' ``VmRSS`` (resident now) and ``VmHWM`` (peak resident so far, kept by the kernel: it
 also catches peaks between two samples, e.g. inside FQI's training rounds) from ``/proc/self/status`` (psutil is
 not a dependency) every ``--sample-every`` env steps, and prints a row at every ``1 / --rows`` of the run.
@@ -31,7 +31,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_course import FQI, REINFORCE
-from sb3_course.zoo import shipped_conf_file
+from sb3_course.launcher.zoo import shipped_conf_file
 
 ENV_ID = "CartPole-v1"
 ALGOS = {"reinforce": REINFORCE, "fqi": FQI}

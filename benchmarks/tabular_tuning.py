@@ -23,8 +23,9 @@ import yaml
 from rl_zoo3.utils import linear_schedule
 from stable_baselines3.common.env_util import make_vec_env
 
+from sb3_course.launcher import registry
+from sb3_course.launcher.zoo import default_conf_file
 from sb3_course.planning import TabularMDP, value_iteration
-from sb3_course.zoo import OUR_ALGOS, default_conf_file
 
 # keys of a zoo entry that are not constructor arguments
 ZOO_KEYS = ("n_timesteps", "n_envs", "policy")
@@ -73,7 +74,9 @@ def main() -> None:
     mdp = TabularMDP.from_env(args.env)
     # reference: the optimal policy of the (almost) undiscounted MDP
     optimum = horizon_return(mdp, value_iteration(mdp, gamma=0.9999).policy, horizon)
-    algo_class = OUR_ALGOS[args.algo].load_class()
+    found = registry.algorithm(args.algo)
+    assert found is not None and found.algorithm_class is not None, f"{args.algo} is not a plugin's algorithm"
+    algo_class = found.algorithm_class
     scores, walls = [], []
     for seed in args.seeds:
         env = make_vec_env(args.env, n_envs=int(hyperparams.get("n_envs", 1)), seed=seed)

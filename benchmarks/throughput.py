@@ -23,7 +23,7 @@ from stable_baselines3 import A2C
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_course import REINFORCE
-from sb3_course.zoo import shipped_conf_file
+from sb3_course.launcher.zoo import shipped_conf_file
 
 ENV_ID = "CartPole-v1"
 ALGOS = {"a2c": A2C, "reinforce": REINFORCE}

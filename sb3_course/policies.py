@@ -4,7 +4,7 @@ Networks of the lectures, usable with any SB3 algorithm, e.g. the 2013 DQN's CNN
     DQN("CnnPolicy", env, policy_kwargs=dict(features_extractor_class=DQN2013CNN, net_arch=[]))
 
 and in a zoo yml run by ``sb3-course``, which puts ``DQN2013CNN`` in the namespace where the zoo evaluates
-``policy_kwargs`` (see :func:`sb3_course.zoo.register_with_zoo`)::
+``policy_kwargs`` (see :func:`sb3_course.launcher.zoo.register_with_zoo`)::
 
     policy_kwargs: "dict(features_extractor_class=DQN2013CNN, net_arch=[])"
 

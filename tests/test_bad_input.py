@@ -15,7 +15,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
-from helpers import DISCRETE_3, OBS_SPACE_2D, SpaceEnv, hand_made_buffer, hand_made_fqi, make_model, tabular_model
+from helpers.algos import make_model, tabular_model
+from helpers.datasets import DISCRETE_3, OBS_SPACE_2D, hand_made_buffer, hand_made_fqi
+from helpers.envs import SpaceEnv
 from stable_baselines3.common.save_util import save_to_pkl
 
 import sb3_course

@@ -10,7 +10,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
-from helpers import DEFAULT_ENV, MODEL_LIST, TABULAR, Recorder, StopAfter, make_model
+from helpers.algos import DEFAULT_ENV, MODEL_LIST, TABULAR, make_model
+from helpers.callbacks import Recorder, StopAfter
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import (
     BaseCallback,

@@ -11,7 +11,8 @@ from typing import Any
 import numpy as np
 import pytest
 from gymnasium import spaces
-from helpers import TABULAR, RewardedChainEnv, StepLog, dataset_episodes, logged_episodes, step_log
+from helpers.algos import TABULAR
+from helpers.envs import RewardedChainEnv, StepLog, dataset_episodes, logged_episodes, step_log
 from sb3_contrib import ARS
 from stable_baselines3 import A2C, DQN, PPO, SAC
 from stable_baselines3.common.env_util import make_vec_env

@@ -10,7 +10,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
-from helpers import RewardedChainEnv, logged_env, read_progress
+from helpers.callbacks import read_progress
+from helpers.envs import RewardedChainEnv, logged_env
 from stable_baselines3 import DQN
 from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.env_util import make_atari_env, make_vec_env

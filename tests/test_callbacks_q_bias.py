@@ -11,7 +11,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from helpers import RewardedChainEnv, logged_env, read_progress, set_linear, step_log
+from helpers.callbacks import read_progress
+from helpers.envs import RewardedChainEnv, logged_env, step_log
+from helpers.networks import set_linear
 from sb3_contrib import QRDQN, TQC
 from stable_baselines3 import A2C, DDPG, DQN, SAC, TD3
 from stable_baselines3.common.env_util import make_vec_env

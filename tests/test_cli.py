@@ -22,11 +22,12 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import yaml
-from helpers import dataset_episodes, headless_env, output, run_module
+from helpers.envs import dataset_episodes
+from helpers.launcher import headless_env, output, run_module
 
 from sb3_course import SARSA, ExpectedSARSA, QLearning
+from sb3_course.launcher.zoo import default_conf_file
 from sb3_course.offline.datasets import load_dataset
-from sb3_course.zoo import default_conf_file
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = Path(sys.executable).parent / "sb3-course"
@@ -120,7 +121,7 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[str]]:
 
 
 def test_help_lists_commands(tmp_path: Path) -> None:
-    from sb3_course.cli import COMMANDS
+    from sb3_course.launcher import COMMANDS
 
     proc = run_cli("--help", cwd=tmp_path)
     assert proc.returncode == 0, output(proc)
@@ -147,7 +148,7 @@ def test_unknown_algo_lists_ours_and_stock(tmp_path: Path) -> None:
 
 
 def test_train_reinforce_uses_our_hyperparams(trained: tuple[Path, list[str]]) -> None:
-    from sb3_course.zoo import default_conf_file
+    from sb3_course.launcher.zoo import default_conf_file
 
     root, stdouts = trained
     conf = default_conf_file("reinforce")
@@ -436,7 +437,7 @@ def test_collect_with_a_trained_dqn(tmp_path, monkeypatch):
 
 
 def test_collect_argument_errors(tmp_path, monkeypatch, capsys):
-    from sb3_course.cli import main
+    from sb3_course.launcher import main
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
     for argv, message in [

@@ -1,7 +1,7 @@
 """
-The launcher's user errors (sb3_course.cli_errors, sb3_course.cli_checks): one line ``sb3-course ...: error: ...``
+The launcher's user errors (sb3_course.launcher.errors, sb3_course.launcher.checks): one line ``sb3-course ...: error: ...``
 on stderr and exit status 2, raised before any env is made; ``--traceback`` shows the traceback; a bug keeps it.
-Through the real entry point, ``sb3_course.cli.main``, in-process (and twice as ``python -m sb3_course``).
+Through the real entry point, ``sb3_course.launcher.main``, in-process (and twice as ``python -m sb3_course``).
 """
 
 import argparse
@@ -12,11 +12,12 @@ from typing import Any
 
 import pytest
 import yaml
-from helpers import ZOO_NAMES, output, run_module
+from helpers.algos import ZOO_NAMES
+from helpers.launcher import output, run_module
 from stable_baselines3 import DQN
 
-from sb3_course.cli import main
-from sb3_course.zoo import register_with_zoo, shipped_conf_file
+from sb3_course.launcher import main
+from sb3_course.launcher.zoo import register_with_zoo, shipped_conf_file
 
 TINY_ENTRY = {"policy": "MlpPolicy", "n_timesteps": 100}
 TRAIN = ["train", "--algo", "reinforce", "--env", "CartPole-v1", "-n", "100", "--seed", "0", "-f", "runs"]
@@ -132,7 +133,7 @@ def test_bad_input_is_one_line(case: str, in_files: Path, tmp_path: Path, capsys
 def test_unknown_key_lists_the_valid_ones(algo: str, in_files: Path, capsys: pytest.CaptureFixture) -> None:
     from rl_zoo3.utils import ALGOS
 
-    from sb3_course.cli_checks import valid_keys
+    from sb3_course.launcher.checks import valid_keys
 
     register_with_zoo()
     line = _error_line(["train", "--algo", algo, "--env", "CartPole-v1", "-conf", "tiny.yml", "-params", "gama:0.9"], capsys)
@@ -147,7 +148,7 @@ def test_unknown_key_lists_the_valid_ones(algo: str, in_files: Path, capsys: pyt
 def test_shipped_conf_files_pass_the_checks(algo: str, monkeypatch: pytest.MonkeyPatch) -> None:
     from rl_zoo3.utils import ALGOS
 
-    from sb3_course import cli_checks
+    from sb3_course.launcher import checks as cli_checks
 
     register_with_zoo()
     monkeypatch.setattr(cli_checks, "IMPORTED_KEYS", ())  # (some wrappers are of env packages not installed here)
@@ -296,7 +297,7 @@ def test_checks_come_before_any_env(in_files: Path, monkeypatch: pytest.MonkeyPa
 def test_traceback_option_and_bugs(in_files: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from rl_zoo3.utils import StoreDict
 
-    from sb3_course import cli_checks
+    from sb3_course.launcher import checks as cli_checks
 
     store_dict, error = StoreDict.__call__, argparse.ArgumentParser.error
     # --traceback, anywhere: the exception itself

@@ -1,7 +1,7 @@
 """
 Property-based tests (Hypothesis) of the launcher's checks (issue 19, section 2):
 
-- the hyperparameter checks (:func:`sb3_course.cli_checks.check_hyperparameters`) on generated hyperparameter dicts,
+- the hyperparameter checks (:func:`sb3_course.launcher.checks.check_hyperparameters`) on generated hyperparameter dicts,
   for each of our algorithms and stock DQN / A2C: accepted, or a ``ValueError`` naming a key, never another exception;
 - the argument parsing of ``sb3-course train`` / ``enjoy`` / ``collect`` / ``compare`` / ``evaluate-offline`` on
   generated argument lists (the real parsers' options with generated values, plus junk tokens): ``main([...])``
@@ -24,15 +24,16 @@ from unittest import mock
 import pytest
 import torch as th
 import yaml
-from helpers import ZOO_NAMES, chdir
+from helpers.algos import ZOO_NAMES
+from helpers.launcher import chdir
 from hypothesis import event, given
 from hypothesis import strategies as st
 from stable_baselines3 import DQN
 
-from sb3_course.cli import main
-from sb3_course.cli_checks import check_hyperparameters, valid_keys
+from sb3_course.launcher import main
+from sb3_course.launcher.checks import check_hyperparameters, valid_keys
+from sb3_course.launcher.zoo import register_with_zoo, shipped_conf_file
 from sb3_course.offline import collect_dataset
-from sb3_course.zoo import register_with_zoo, shipped_conf_file
 
 # ---- (a) the hyperparameter checks -----------------------------------------------------------------------------------
 
@@ -258,7 +259,7 @@ def _stopped_before_any_env(folder: Path) -> Iterator[None]:
     import rl_zoo3.enjoy
     from rl_zoo3.exp_manager import ExperimentManager
 
-    import sb3_course.compare.cli
+    import sb3_course.launcher.commands.compare
     import sb3_course.offline.collect
     from sb3_course.offline.fqe import FQE
 
@@ -270,7 +271,7 @@ def _stopped_before_any_env(folder: Path) -> Iterator[None]:
             mock.patch.object(ExperimentManager, "create_envs", _stop),
             mock.patch.object(rl_zoo3.enjoy, "create_test_env", _stop),
             mock.patch.object(sb3_course.offline.collect, "collect_dataset", _stop),
-            mock.patch.object(sb3_course.compare.cli, "_random_scores", _stop),
+            mock.patch.object(sb3_course.launcher.commands.compare, "_random_scores", _stop),
             mock.patch.object(FQE, "fit", _stop),
         ):
             yield

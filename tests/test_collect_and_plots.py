@@ -18,13 +18,13 @@ import minari
 import numpy as np
 import pytest
 from gymnasium import spaces
-from helpers import TABULAR
+from helpers.algos import TABULAR
 from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from matplotlib import pyplot as plt
 
-from sb3_course.cli import main
+from sb3_course.launcher import main
 from sb3_course.offline.collect import collect_dataset
 from sb3_course.tabular.td import TabularAlgorithm
 

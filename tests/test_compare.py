@@ -25,11 +25,12 @@ from stable_baselines3.common.monitor import ResultsWriter, load_results
 from sb3_course.compare import executors as executors_module
 from sb3_course.compare import random_scores as random_scores_module
 from sb3_course.compare import stats
-from sb3_course.compare.cli import main, train_all
 from sb3_course.compare.report import check, markdown, write_report
 from sb3_course.compare.runs import RunSpec, collect_zoo_run, current_niceness, from_logs, run_subprocess, run_training
 from sb3_course.compare.summary import summarize
-from sb3_course.zoo import register_with_zoo
+from sb3_course.compare.training import train_all
+from sb3_course.launcher.commands.compare import run as main
+from sb3_course.launcher.zoo import register_with_zoo
 
 PROG = "sb3-course compare"
 TINY = ["--envs", "CartPole-v1", "--algos", "reinforce", "a2c", "--seeds", "2", "-n", "1000"]
@@ -615,11 +616,14 @@ def test_progress_says_runs_wait_for_a_cpu(tmp_path: Path, monkeypatch: pytest.M
 
     monkeypatch.setattr(executors_module, "run_training", run_training)
     runs = [(spec, spec.folder(tmp_path)) for spec in specs]
+    done = []
     for spec, _ in executors_module.LocalExecutor(jobs=1).run(runs, on_start=progress.started):
         progress.finished(spec)
+        done.append(spec)
     progress.close()
     # (a run's thread takes the next run before the one it finished is counted: "training" may include it)
     assert seen[0] == "1 training, 2 waiting for a CPU"
     assert ["waiting" in status.split(";")[0] for status in seen] == [True, True, False]
     assert "1 waiting for a CPU" in seen[1]
-    assert progress.status() == "0 training; last done: a2c CartPole-v1 seed 2"
+    # (runs already finished when the loop asks come in any order: the last one yielded is the last done)
+    assert progress.status() == f"0 training; last done: a2c CartPole-v1 seed {done[-1].seed}"

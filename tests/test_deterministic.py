@@ -14,7 +14,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from helpers import TABULAR, Recorder, make_model
+from helpers.algos import TABULAR, make_model
+from helpers.callbacks import Recorder
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env

@@ -4,7 +4,7 @@ command and callback that evaluates ends an episode of an env without a time lim
 warning naming the env and N; an env with a limit of its own keeps it; training envs are not bounded.
 
 The env's episodes never end and raise past ``GUARD_STEPS`` (tests/eval_bound_envs.py): without the bound each of
-these tests fails there instead of running forever. The launcher runs in-process (``sb3_course.cli.main``); compare
+these tests fails there instead of running forever. The launcher runs in-process (``sb3_course.launcher.main``); compare
 trains in a subprocess, which imports the env with ``--gym-packages``.
 """
 
@@ -24,7 +24,6 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_course.callbacks import QValueBiasCallback, SolvedCallback
-from sb3_course.cli import main
 from sb3_course.common.eval_bound import (
     DEFAULT_EVAL_MAX_EPISODE_STEPS,
     EvalEpisodeCutWarning,
@@ -32,6 +31,7 @@ from sb3_course.common.eval_bound import (
     bound_eval_env,
     check_eval_max_episode_steps,
 )
+from sb3_course.launcher import main
 from sb3_course.tabular import QLearning
 
 BOUND = 50
@@ -135,7 +135,7 @@ def test_the_default_bound_applies_without_the_option(tmp_path: Path) -> None:
     """No option: the zoo's EvalCallback stops an episode at 10_000 steps; the test envs and our callbacks too."""
     from rl_zoo3.utils import create_test_env
 
-    from sb3_course.eval_limit import bounded_evaluation
+    from sb3_course.launcher.eval_limit import bounded_evaluation
 
     assert DEFAULT_EVAL_MAX_EPISODE_STEPS == 10_000 < GUARD_STEPS
     with pytest.warns(EvalEpisodeCutWarning, match=rf"{ENDLESS}\S* was cut after 10000 steps"):

@@ -208,7 +208,7 @@ def test_box_actions_smoke():
 
 def test_evaluate_offline_command(tmp_path, monkeypatch, capsys):
     """`sb3-course evaluate-offline`: each model's FQE beside its Monte-Carlo return, the ranking and Spearman's rho."""
-    from sb3_course.cli import main
+    from sb3_course.launcher import main
     from sb3_course.offline.collect import collect_dataset
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))

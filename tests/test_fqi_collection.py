@@ -12,7 +12,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
-from helpers import FQI_EP_LENGTH, TINY, greedy, identity_env, identity_fqi, learn_logged, record_buffer_sizes
+from helpers.algos import TINY
+from helpers.asserts import greedy
+from helpers.callbacks import learn_logged
+from helpers.identity import FQI_EP_LENGTH, identity_env, identity_fqi, record_buffer_sizes
 from stable_baselines3 import DQN, PPO, TD3
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env

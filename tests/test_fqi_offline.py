@@ -16,7 +16,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
-from helpers import CountSteps, StopAfter, identity_env, identity_fqi
+from helpers.callbacks import StopAfter
+from helpers.envs import CountSteps
+from helpers.identity import identity_env, identity_fqi
 from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env

@@ -5,6 +5,7 @@ iterate kept as ``q_net_target``, re-initialisation, and the minibatch sampler. 
 test_train_eval_mode.py.)
 """
 
+import inspect
 from typing import Any
 
 import gymnasium as gym
@@ -12,15 +13,20 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
-from helpers import BOX_2D as BOX
-from helpers import BOX_ACTIONS, ROWS, NeverEndingEnv, hand_made_fqi
-from helpers import DISCRETE_3 as DISCRETE
-from helpers import set_linear as set_layer
+from helpers.datasets import BOX_2D as BOX
+from helpers.datasets import BOX_ACTIONS, ROWS, hand_made_fqi
+from helpers.datasets import DISCRETE_3 as DISCRETE
+from helpers.envs import NeverEndingEnv
+from helpers.networks import set_linear as set_layer
+from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from torch import nn
 
 import sb3_course.fqi.fqi as fqi_module
 from sb3_course import FQI
+from sb3_course.common.targets import frozen_targets
 from sb3_course.common.transitions import sample_minibatches
+from sb3_course.offline.fqe import FQE
 
 GAMMA = 0.9
 
@@ -370,3 +376,57 @@ def test_minibatches_gathered_in_blocks_are_the_per_step_draws(monkeypatch):
         assert th.equal(minibatch_targets, targets[indices])
         for got, expected in zip(one_per_block[step], all_in_one[step], strict=True):
             assert th.equal(got, expected)
+
+
+# ---- the frozen-target pass FQI and FQE share, and train() as SB3 calls it ----------------------------------------
+
+
+@pytest.mark.parametrize("chunk_size", [1, 4, len(ROWS), 100])
+def test_frozen_targets_pass_in_chunks(chunk_size):
+    """r + gamma (1 - terminated) V(s'), V given chunk by chunk in order, without gradient, whatever the chunk size."""
+    data = make_model(DISCRETE).transitions()
+    calls: list[tuple[slice, bool]] = []
+
+    def next_value(next_obs: th.Tensor, rows: slice) -> th.Tensor:
+        calls.append((rows, th.is_grad_enabled()))
+        assert th.equal(next_obs, th.as_tensor(data.next_observations[rows]))
+        return next_obs.sum(dim=1)
+
+    targets = frozen_targets(data, next_value, GAMMA, chunk_size, th.as_tensor, th.device("cpu"))
+    expected = rewards() + GAMMA * (1.0 - TERMINATED) * next_obs().sum(axis=1)
+    np.testing.assert_allclose(targets.numpy(), expected, rtol=1e-6)
+    starts = list(range(0, len(ROWS), chunk_size))
+    assert [(rows.start, rows.stop) for rows, _ in calls] == [(start, start + chunk_size) for start in starts]
+    assert not any(grad for _, grad in calls)
+
+
+def test_fqi_and_fqe_targets_are_the_shared_pass(monkeypatch):
+    """FQI.compute_targets and FQE.compute_targets are the one pass of sb3_course.common.targets."""
+    import sb3_course.offline.fqe as fqe_module
+
+    model = make_model(DISCRETE)
+    passes: list[str] = []
+    for module, name in ((fqi_module, "FQI"), (fqe_module, "FQE")):
+        original = module.frozen_targets
+        assert original is frozen_targets
+
+        def counted(*args: Any, _name: str = name, _original: Any = original, **kwargs: Any) -> th.Tensor:
+            passes.append(_name)
+            return _original(*args, **kwargs)
+
+        monkeypatch.setattr(module, "frozen_targets", counted)
+    model.compute_targets(model.transitions())
+    fqe = FQE(model, model.replay_buffer, gamma=GAMMA, n_iterations=2, gradient_steps=1, seed=0, device="cpu")
+    fqe.fit()
+    assert passes == ["FQI", "FQE", "FQE"]  # FQI's pass, then one per FQE iteration
+
+
+def test_train_has_sb3_signature():
+    """train(gradient_steps, batch_size) -> None, as OffPolicyAlgorithm.learn calls it: no callback, no counting."""
+    assert inspect.signature(FQI.train) == inspect.signature(OffPolicyAlgorithm.train)
+    model = hand_made_fqi(DISCRETE, 1, gamma=GAMMA, n_iterations=3)
+    model.offline = False  # online: K iterations per call
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    num_timesteps = model.num_timesteps
+    assert model.train(gradient_steps=2, batch_size=4) is None  # type: ignore[func-returns-value]
+    assert (model._n_iterations, model._n_updates, model.num_timesteps) == (3, 6, num_timesteps)

@@ -22,7 +22,7 @@ import pytest
 import torch as th
 from gymnasium import spaces
 from gymnasium.envs.toy_text.utils import categorical_sample
-from helpers import TABULAR
+from helpers.algos import TABULAR
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.utils import LinearSchedule
 

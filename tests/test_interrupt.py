@@ -16,7 +16,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
-from helpers import MODEL_LIST, PYTHON_M, TABULAR, headless_env, make_model, tabular_model
+from helpers.algos import MODEL_LIST, TABULAR, make_model, tabular_model
+from helpers.launcher import PYTHON_M, headless_env
 from stable_baselines3 import PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
@@ -24,10 +25,10 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_course import FQI, REINFORCE, QLearning
 from sb3_course.callbacks import DatasetRecorderCallback
-from sb3_course.cli import main
 from sb3_course.common import interrupt
 from sb3_course.common.interrupt import atomic_path, close_callbacks, critical_section, defer_sigint
-from sb3_course.resume import safe_training
+from sb3_course.launcher import main
+from sb3_course.launcher.resume import safe_training
 
 # the training of the launcher tests: no evaluation, one thread
 QUIET = ["--eval-freq", "-1", "--num-threads", "1", "--seed", "0"]
@@ -276,7 +277,7 @@ def _wait_for_marker(proc: subprocess.Popen, marker: str, timeout: float = 240) 
 def test_sigint_to_train_saves_the_model_and_every_dataset(algo: str, tmp_path: Path) -> None:
     from rl_zoo3.utils import ALGOS
 
-    from sb3_course.zoo import register_with_zoo
+    from sb3_course.launcher.zoo import register_with_zoo
 
     flags, params = (["--save-replay-buffer"], FQI_PARAMS) if algo == "fqi" else ([], [])
     proc = _start(algo, tmp_path, flags, params)

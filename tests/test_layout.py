@@ -1,7 +1,8 @@
 """
 The architecture the folder tree shows, checked from the imports of every module of ``sb3_course``: the algorithm
 folders stand side by side and never import each other; the floors below them import no algorithm; nothing inside
-imports the package root; the launcher sits on top and nothing imports it; no module is over 400 lines.
+imports the package root; the launcher, one package, sits on top and nothing but ``__main__`` and the package face
+imports it; no module is over 650 lines.
 """
 
 import ast
@@ -12,25 +13,16 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "sb3_course"
 ALGORITHM_FOLDERS = ("reinforce", "fqi", "tabular")
 # the floors the algorithms stand on, and the callbacks beside them: none imports an algorithm folder
-LOWER_FLOORS = ("common", "offline", "planning", "envs", "callbacks", "wrappers", "policies")
-LAUNCHER = (
-    "cli",
-    "cli_checks",
-    "cli_files",
-    "cli_options",
-    "cli_errors",
-    "zoo",
-    "compare",
-    "tuning",
-    "resume",
-    "eval_limit",
-    "plots",
-)
+# (compare: its Python API, runs, executors and statistics; its command is the launcher's)
+LOWER_FLOORS = ("common", "offline", "planning", "envs", "callbacks", "wrappers", "policies", "compare")
+LAUNCHER = ("launcher",)
+# a module's most lines: room for an algorithm class on SB3's scale (its off_policy_algorithm.py is 620 lines)
+MAX_LINES = 650
 MODULES = sorted(path for path in PACKAGE.rglob("*.py") if "hyperparams" not in path.parts)
 
 
 def _part(path: Path) -> str:
-    """:return: the top-level part of the package a module belongs to (``fqi``, ``common``, ``cli``, ...)"""
+    """:return: the top-level part of the package a module belongs to (``fqi``, ``common``, ``launcher``, ...)"""
     relative = path.relative_to(PACKAGE)
     return relative.parts[0].removesuffix(".py")
 
@@ -52,13 +44,13 @@ def _parts_imported(path: Path) -> set[str]:
 
 def test_modules_found() -> None:
     assert len(MODULES) > 20
-    assert {_part(path) for path in MODULES} >= {*ALGORITHM_FOLDERS, "common", "callbacks", "cli", "zoo"}
+    assert {_part(path) for path in MODULES} >= {*ALGORITHM_FOLDERS, *LOWER_FLOORS, *LAUNCHER, "__main__", "__init__"}
 
 
 @pytest.mark.parametrize("path", MODULES, ids=lambda path: str(path.relative_to(PACKAGE)))
 def test_module_size(path: Path) -> None:
     n_lines = len(path.read_text().splitlines())
-    assert n_lines <= 400, f"{path.relative_to(PACKAGE)} has {n_lines} lines (at most 400)"
+    assert n_lines <= MAX_LINES, f"{path.relative_to(PACKAGE)} has {n_lines} lines (at most {MAX_LINES})"
 
 
 @pytest.mark.parametrize("path", MODULES, ids=lambda path: str(path.relative_to(PACKAGE)))

@@ -1,5 +1,5 @@
 """
-The end-to-end matrix of issue 19: every ``sb3-course`` command through the real entry point ``sb3_course.cli.main``,
+The end-to-end matrix of issue 19: every ``sb3-course`` command through the real entry point ``sb3_course.launcher.main``,
 in-process (one cell runs the console script itself), x each of our algorithm families (REINFORCE, FQI with Discrete
 actions, FQI with Box actions = CEM, the three tabular methods) and stock DQN / A2C, x the odd cases users hit: a
 budget smaller than one rollout / collection round / evaluation interval, more envs than finished episodes, an env
@@ -39,11 +39,11 @@ import optuna
 import pytest
 import yaml
 from gymnasium import spaces
-from helpers import chdir, output, run_module
+from helpers.launcher import chdir, output, run_module
 from test_tuning import postgres_url  # noqa: F401  # the module-scoped PostgreSQL server, started only if a cell asks
 
-from sb3_course.cli import main
 from sb3_course.compare import runs as compare_runs
+from sb3_course.launcher import main
 
 SCRIPT = Path(sys.executable).parent / "sb3-course"
 # the evaluation bound of the cells on envs without a time limit (`--eval-max-episode-steps`)
@@ -236,7 +236,7 @@ class Outcome:
 
 def run_cli(*args: str) -> Outcome:
     """
-    ``sb3-course ARGS`` in-process: ``sb3_course.cli.main(ARGS)``, its output captured. Any exception other than
+    ``sb3-course ARGS`` in-process: ``sb3_course.launcher.main(ARGS)``, its output captured. Any exception other than
     ``SystemExit`` (a traceback) goes through: the cell fails with it.
 
     :return: the exit status (0 when main returned) and the output
@@ -345,7 +345,7 @@ def _in_process_run(command: list[str], stdout: Any = None, **kwargs: Any) -> su
 
 @contextlib.contextmanager
 def in_process_runs() -> Iterator[None]:
-    """Compare's runs call ``sb3_course.cli.main`` with their command line instead of starting a Python process."""
+    """Compare's runs call ``sb3_course.launcher.main`` with their command line instead of starting a Python process."""
     fake = types.SimpleNamespace(Popen=_InProcessPopen, run=_in_process_run, STDOUT=subprocess.STDOUT)
     with mock.patch.object(compare_runs, "subprocess", fake):
         yield

@@ -14,19 +14,11 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
-from helpers import (
-    DISCRETE_3,
-    LOSS_KEYS,
-    MODEL_LIST,
-    TABULAR,
-    NanAfterEnv,
-    NeverEndingEnv,
-    assert_finite_parameters,
-    hand_made_buffer,
-    hand_made_fqi,
-    learn_logged,
-    make_model,
-)
+from helpers.algos import LOSS_KEYS, MODEL_LIST, TABULAR, make_model
+from helpers.asserts import assert_finite_parameters
+from helpers.callbacks import learn_logged
+from helpers.datasets import DISCRETE_3, hand_made_buffer, hand_made_fqi
+from helpers.envs import NanAfterEnv, NeverEndingEnv
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env

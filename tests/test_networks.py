@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
-from helpers import output, run_module
+from helpers.launcher import output, run_module
 from stable_baselines3 import DQN
 from stable_baselines3.common.envs import FakeImageEnv
 from stable_baselines3.common.torch_layers import NatureCNN
@@ -156,7 +156,7 @@ def test_zoo_namespaces():
     import rl_zoo3.exp_manager
     import rl_zoo3.utils
 
-    from sb3_course.zoo import register_with_zoo
+    from sb3_course.launcher.zoo import register_with_zoo
 
     register_with_zoo()
     for module in (rl_zoo3.exp_manager, rl_zoo3.utils):

@@ -10,7 +10,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
-from helpers import DEFAULT_ENV, MODEL_LIST, TABULAR, SpaceEnv, assert_valid_action, make_model
+from helpers.algos import DEFAULT_ENV, MODEL_LIST, TABULAR, make_model
+from helpers.asserts import assert_valid_action
+from helpers.envs import SpaceEnv
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv

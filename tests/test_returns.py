@@ -6,7 +6,7 @@ import pytest
 import torch as th
 from gymnasium import spaces
 from gymnasium.wrappers import TimeLimit
-from helpers import NeverEndingEnv
+from helpers.envs import NeverEndingEnv
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_course import REINFORCE

@@ -10,7 +10,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from helpers import MODEL_LIST, TABULAR, TINY, CaptureWriter, Recorder, learn_logged, make_model, tabular_model
+from helpers.algos import MODEL_LIST, TABULAR, TINY, make_model, tabular_model
+from helpers.callbacks import CaptureWriter, Recorder, learn_logged
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env

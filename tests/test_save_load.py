@@ -18,17 +18,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from helpers import (
-    FQI_EP_LENGTH,
-    FQI_HYPERPARAMETERS,
-    TABULAR,
-    assert_same_state,
-    cpu_state_dict,
-    greedy,
-    identity_env,
-    record_buffer_sizes,
-)
-from helpers import identity_fqi as fqi_model
+from helpers.algos import TABULAR
+from helpers.asserts import assert_same_state, cpu_state_dict, greedy
+from helpers.identity import FQI_EP_LENGTH, FQI_HYPERPARAMETERS, identity_env, record_buffer_sizes
+from helpers.identity import identity_fqi as fqi_model
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env

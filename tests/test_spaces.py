@@ -12,7 +12,9 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
-from helpers import LOSS_KEYS, TABULAR, ShiftedSpacesEnv, SpaceEnv, assert_finite_parameters, make_model
+from helpers.algos import LOSS_KEYS, TABULAR, make_model
+from helpers.asserts import assert_finite_parameters
+from helpers.envs import ShiftedSpacesEnv, SpaceEnv
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecTransposeImage

@@ -10,15 +10,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from helpers import (
-    ROWS,
-    TABULAR,
-    FlattenBatchNormDropoutExtractor,
-    PredictEveryStep,
-    Recorder,
-    hand_made_batch_norm_fqi,
-    make_model,
-)
+from helpers.algos import TABULAR, make_model
+from helpers.callbacks import PredictEveryStep, Recorder
+from helpers.datasets import ROWS, hand_made_batch_norm_fqi
+from helpers.networks import FlattenBatchNormDropoutExtractor
 
 from sb3_course import FQI, REINFORCE
 

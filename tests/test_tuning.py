@@ -25,8 +25,8 @@ import yaml
 from optuna.storages.journal import JournalFileBackend
 from optuna.trial import TrialState
 
-from sb3_course.cli import main
-from sb3_course.tuning import TrialSeededSampler, trial_seeds, zoo_sampler
+from sb3_course.launcher import main
+from sb3_course.launcher.tuning import TrialSeededSampler, trial_seeds, zoo_sampler
 
 STUDY = "shared"
 # one worker: 2 trials of 300 steps, one evaluation of 2 episodes each; --seed 0 in every worker

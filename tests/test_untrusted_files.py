@@ -27,7 +27,9 @@ import pytest
 import torch as th
 import yaml
 from gymnasium import spaces
-from helpers import identity_env, identity_fqi, make_model, output, run_module
+from helpers.algos import make_model
+from helpers.identity import identity_env, identity_fqi
+from helpers.launcher import output, run_module
 from hypothesis import given
 from hypothesis import strategies as st
 from stable_baselines3 import A2C, DQN, PPO, SAC, HerReplayBuffer
@@ -42,7 +44,6 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from torch import nn
 
 from sb3_course import FQI, REINFORCE, QLearning, safe_load
-from sb3_course.cli import _with_allow_pickle, main
 from sb3_course.common.safe_files import (
     RestrictedUnpickler,
     load_replay_buffer_pkl,
@@ -53,6 +54,8 @@ from sb3_course.common.safe_files import (
 from sb3_course.common.safe_load import UnsafeFileError, read_data
 from sb3_course.common.saved_fields import plain_space
 from sb3_course.common.transitions import Transitions
+from sb3_course.launcher import main
+from sb3_course.launcher.commands.zoo_commands import _with_allow_pickle
 from sb3_course.offline.datasets import load_dataset, minari_to_replay_buffer
 
 

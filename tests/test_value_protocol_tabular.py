@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from helpers import ShiftedSpacesEnv
+from helpers.envs import ShiftedSpacesEnv
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_course import SARSA, ExpectedSARSA, QLearning

@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
-from helpers import MODEL_LIST, TABULAR, TINY, Recorder, assert_finite_parameters, make_model
+from helpers.algos import MODEL_LIST, TABULAR, TINY, make_model
+from helpers.asserts import assert_finite_parameters
+from helpers.callbacks import Recorder
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env

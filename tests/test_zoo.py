@@ -1,6 +1,6 @@
 """
-The launcher's in-process half (``sb3_course.zoo``, ``sb3_course.cli``): the registration in the zoo's tables, the
-shipped hyperparameter files of our five algorithms, the optuna samplers and their converters, the default conf
+The launcher's in-process half (``sb3_course.launcher.zoo``, ``sb3_course.launcher``): the registration in the zoo's
+tables, the shipped hyperparameter files of our five algorithms, the optuna samplers and their converters, the default conf
 file, enjoy's small replay buffer, and the wheel that ships ``hyperparams/``. (The commands in subprocesses:
 test_cli.py.)
 """
@@ -16,22 +16,21 @@ from typing import Any
 
 import pytest
 import yaml
-from helpers import DEFAULT_ENV, MODEL_LIST, TABULAR, ZOO_NAMES, headless_env, output, policy_for
+from helpers.algos import DEFAULT_ENV, MODEL_LIST, TABULAR, ZOO_NAMES, policy_for
+from helpers.launcher import headless_env, output
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_course import FQI, REINFORCE
-from sb3_course.zoo import (
-    OFF_POLICY,
-    OUR_ALGOS,
+from sb3_course.launcher import registry
+from sb3_course.launcher.hyperparams_opt import (
     convert_fqi_params,
     convert_reinforce_params,
     convert_tabular_params,
-    default_conf_file,
-    register_with_zoo,
     sample_fqi_params,
     sample_reinforce_params,
     sample_tabular_params,
 )
+from sb3_course.launcher.zoo import default_conf_file, register_with_zoo
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 HYPERPARAMS_FILE = REPO_ROOT / "hyperparams" / "reinforce.yml"
@@ -65,11 +64,14 @@ def test_shipped_hyperparameters(algo):
 
     register_with_zoo()  # policy_kwargs strings are evaluated where the zoo does, with our names (DQN2013CNN)
     name = ZOO_NAMES[algo]
-    assert OUR_ALGOS[name].load_class() is algo
+    # ours come through the entry points of our distribution, as a plugin's do
+    found = registry.algorithm(name)
+    assert found is not None and found.algorithm_class is algo and found.source.startswith("sb3-course ")
     # enjoy loads the off-policy algorithms with a 1-transition replay buffer; the others have none
-    assert (name in OFF_POLICY) == (algo is FQI)
+    assert found.off_policy == (algo is FQI) == registry.off_policy(name)
     conf = default_conf_file(name)
     assert conf.is_file() and conf.samefile(REPO_ROOT / "hyperparams" / f"{name}.yml")
+    assert found.plugin is not None and found.plugin.conf_file() == conf
     entries = yaml.safe_load(conf.read_text())
     assert SHIPPED_ENVS[algo] | OTHER_ENTRIES.get(algo, set()) | {"default"} <= set(entries)
     signature = set(inspect.signature(algo.__init__).parameters)
@@ -133,14 +135,15 @@ def test_register_with_zoo() -> None:
     from rl_zoo3.utils import ALGOS
     from stable_baselines3 import DQN
 
+    from sb3_course.launcher.hyperparams_opt import convert_reinforce_params, sample_reinforce_params
+    from sb3_course.launcher.zoo import register_with_zoo
     from sb3_course.reinforce import REINFORCE
-    from sb3_course.zoo import OUR_ALGOS, convert_reinforce_params, register_with_zoo, sample_reinforce_params
 
     register_with_zoo()
     n_algos, n_samplers = len(ALGOS), len(HYPERPARAMS_SAMPLER)
     register_with_zoo()
     assert (len(ALGOS), len(HYPERPARAMS_SAMPLER)) == (n_algos, n_samplers)
-    assert set(OUR_ALGOS) <= set(ALGOS)
+    assert set(ZOO_NAMES.values()) <= set(ALGOS)
     assert ALGOS["reinforce"] is REINFORCE
     assert ALGOS["dqn"] is DQN
     assert rl_zoo3.train.ALGOS is ALGOS
@@ -155,8 +158,8 @@ def test_sampler_kwargs_build_reinforce(baseline: str) -> None:
     from optuna.trial import FixedTrial
     from torch import nn
 
+    from sb3_course.launcher.hyperparams_opt import convert_reinforce_params, sample_reinforce_params
     from sb3_course.reinforce import REINFORCE
-    from sb3_course.zoo import convert_reinforce_params, sample_reinforce_params
 
     params = {
         "baseline": baseline,
@@ -195,7 +198,7 @@ def test_sampler_builds_fqi():
     from optuna.trial import FixedTrial
 
     from sb3_course import FQI
-    from sb3_course.zoo import convert_fqi_params, sample_fqi_params
+    from sb3_course.launcher.hyperparams_opt import convert_fqi_params, sample_fqi_params
 
     params = {
         "train_freq": 500,
@@ -228,9 +231,9 @@ def test_sampler_builds_fqi():
 
 
 def test_default_conf_file() -> None:
-    from sb3_course.zoo import OUR_ALGOS, default_conf_file
+    from sb3_course.launcher.zoo import default_conf_file
 
-    for algo in OUR_ALGOS:
+    for algo in ZOO_NAMES.values():
         assert default_conf_file(algo).is_file()
     conf = default_conf_file("reinforce")
     assert conf.samefile(HYPERPARAMS_FILE)
@@ -239,9 +242,9 @@ def test_default_conf_file() -> None:
 
 
 def test_with_default_conf() -> None:
-    from sb3_course.cli import _with_default_conf
-    from sb3_course.cli_errors import pop_option
-    from sb3_course.zoo import default_conf_file
+    from sb3_course.launcher.commands.zoo_commands import _with_default_conf
+    from sb3_course.launcher.errors import pop_option
+    from sb3_course.launcher.zoo import default_conf_file
 
     ours = ["--conf-file", str(default_conf_file("reinforce"))]
     assert _with_default_conf(["--algo", "reinforce", "-n", "10"]) == [*ours, "--algo", "reinforce", "-n", "10"]
@@ -259,7 +262,7 @@ def test_off_policy_hook_shrinks_buffer(monkeypatch: pytest.MonkeyPatch) -> None
     from rl_zoo3.utils import ALGOS
     from stable_baselines3 import DQN
 
-    from sb3_course import cli_files
+    from sb3_course.launcher import files as cli_files
 
     calls = []
 
@@ -269,7 +272,7 @@ def test_off_policy_hook_shrinks_buffer(monkeypatch: pytest.MonkeyPatch) -> None
             calls.append(kwargs)
 
     monkeypatch.setitem(ALGOS, "fake_off_policy", FakeAlgo)
-    monkeypatch.setattr(cli_files, "OFF_POLICY", frozenset({"fake_off_policy"}))
+    monkeypatch.setattr(registry, "off_policy", lambda name: name == "fake_off_policy")
     # (--trust-pickle: the class's own load, called with buffer_size=1)
     with cli_files.checked_loading("fake_off_policy", ["--algo", "fake_off_policy", "--trust-pickle"]) as argv:
         ALGOS["fake_off_policy"].load("model.zip", seed=0)
@@ -304,13 +307,13 @@ def test_wheel_contains_hyperparams(tmp_path: Path) -> None:
         names = set(archive.namelist())
         assert "sb3_course/hyperparams/reinforce.yml" in names
         assert archive.read("sb3_course/hyperparams/reinforce.yml") == HYPERPARAMS_FILE.read_bytes()
-        assert {"sb3_course/cli.py", "sb3_course/zoo.py", "sb3_course/__main__.py"} <= names
+        assert {"sb3_course/launcher/__init__.py", "sb3_course/launcher/zoo.py", "sb3_course/__main__.py"} <= names
         entry_points = next(name for name in names if name.endswith(".dist-info/entry_points.txt"))
-        assert "sb3-course = sb3_course.cli:main" in archive.read(entry_points).decode()
+        assert "sb3-course = sb3_course.launcher:main" in archive.read(entry_points).decode()
         # Unpacked on sys.path, the packaged file is the one found (through importlib.resources)
         archive.extractall(tmp_path / "site")
     code = (
-        "import importlib.resources, sb3_course.zoo as z; "
+        "import importlib.resources, sb3_course.launcher.zoo as z; "
         "print(z.default_conf_file('reinforce')); print(importlib.resources.files('sb3_course.hyperparams') / 'reinforce.yml')"
     )
     env = {**headless_env(), "PYTHONPATH": str(tmp_path / "site")}
@@ -323,7 +326,7 @@ def test_wheel_contains_hyperparams(tmp_path: Path) -> None:
 def test_shipped_conf_file_is_ours_or_the_zoos():
     import rl_zoo3
 
-    from sb3_course.zoo import default_conf_file, shipped_conf_file
+    from sb3_course.launcher.zoo import default_conf_file, shipped_conf_file
 
     assert shipped_conf_file("reinforce") == default_conf_file("reinforce")
     zoo_dqn = shipped_conf_file("dqn")

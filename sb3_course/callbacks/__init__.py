@@ -23,6 +23,14 @@ See docs/algorithms/callbacks.md.
 from sb3_course.callbacks.dataset_recorder import DatasetRecorderCallback
 from sb3_course.callbacks.evaluation import EvaluationCallback, SolvedCallback
 from sb3_course.callbacks.q_bias import QValueBiasCallback
+from sb3_course.callbacks.value_map import ValueMapCallback
 from sb3_course.common.eval_env import make_eval_env_like
 
-__all__ = ["DatasetRecorderCallback", "EvaluationCallback", "QValueBiasCallback", "SolvedCallback", "make_eval_env_like"]
+__all__ = [
+    "DatasetRecorderCallback",
+    "EvaluationCallback",
+    "QValueBiasCallback",
+    "SolvedCallback",
+    "ValueMapCallback",
+    "make_eval_env_like",
+]

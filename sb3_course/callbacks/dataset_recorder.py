@@ -142,8 +142,10 @@ class DatasetRecorderCallback(BaseCallback):
             raise ValueError(f"DatasetRecorderCallback has nothing to record: this {name} learns offline (dataset=)")
         if self.dataset is None and os.path.exists(get_dataset_path(self.dataset_id)):
             root = os.environ.get("MINARI_DATASETS_PATH", "~/.minari/datasets")
-            raise ValueError(f"A local Minari dataset {self.dataset_id!r} already exists (in {root}): choose another "
-                             "dataset_id or delete it (minari.delete_dataset)")  # fmt: skip
+            raise ValueError(
+                f"A local Minari dataset {self.dataset_id!r} already exists (in {root}): choose another "
+                "dataset_id or delete it (minari.delete_dataset)"
+            )
         self._normalize = self.model.get_vec_normalize_env()
         self._check_normalize_is_outermost()
 
@@ -152,8 +154,10 @@ class DatasetRecorderCallback(BaseCallback):
         while normalize is not None and env is not normalize:
             assert isinstance(env, VecEnvWrapper)
             if isinstance(env, (VecFrameStack, VecTransposeImage)) or env.observation_space != normalize.observation_space:
-                raise ValueError(f"DatasetRecorderCallback records the original observations of VecNormalize, but "
-                                 f"{type(env).__name__} changes them on top of it: record without VecNormalize")  # fmt: skip
+                raise ValueError(
+                    f"DatasetRecorderCallback records the original observations of VecNormalize, but "
+                    f"{type(env).__name__} changes them on top of it: record without VecNormalize"
+                )
             env = env.venv
 
     def _on_training_start(self) -> None:
@@ -322,6 +326,8 @@ class DatasetRecorderCallback(BaseCallback):
     def _default_description(self) -> str:
         spec = first_env_spec(self.training_env)
         env_name = spec.id if spec is not None else "an env without a registered id"
-        return (f"Every transition collected by {type(self.model).__name__} while it trained on {env_name} "
-                f"({self.training_env.num_envs} envs), recorded by sb3_course.callbacks.DatasetRecorderCallback; "
-                "episodes still running at the end of a learn() call are cut there, as truncated")  # fmt: skip
+        return (
+            f"Every transition collected by {type(self.model).__name__} while it trained on {env_name} "
+            f"({self.training_env.num_envs} envs), recorded by sb3_course.callbacks.DatasetRecorderCallback; "
+            "episodes still running at the end of a learn() call are cut there, as truncated"
+        )

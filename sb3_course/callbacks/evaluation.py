@@ -80,12 +80,16 @@ class EvaluationCallback(BaseCallback):
             return
         assert self.eval_env is not None
         if self.eval_env.action_space != training_env.action_space:
-            raise ValueError(f"The eval env's action space {self.eval_env.action_space} is not the training env's "
-                             f"{training_env.action_space}")  # fmt: skip
+            raise ValueError(
+                f"The eval env's action space {self.eval_env.action_space} is not the training env's "
+                f"{training_env.action_space}"
+            )
         normalize = unwrap_vec_normalize(training_env)
         if normalize is not None and normalize.norm_obs and unwrap_vec_normalize(self.eval_env) is None:
-            raise ValueError("The training env normalizes its observations (VecNormalize) but the eval env does not: "
-                             "wrap it in VecNormalize(eval_env, training=False, norm_reward=False)")  # fmt: skip
+            raise ValueError(
+                "The training env normalizes its observations (VecNormalize) but the eval env does not: "
+                "wrap it in VecNormalize(eval_env, training=False, norm_reward=False)"
+            )
 
     def _sync_eval_env(self) -> VecEnv:
         """:return: the eval env, with the training env's normalization statistics"""
@@ -147,8 +151,10 @@ class SolvedCallback(EvaluationCallback):
             spec = first_env_spec(self.training_env) if self.training_env is not None else None
             if spec is None or spec.reward_threshold is None:
                 env_name = "the training env" if spec is None else spec.id
-                raise ValueError(f"SolvedCallback(threshold=None) reads the env spec's reward_threshold, but {env_name} "
-                                 "has none: give threshold=")  # fmt: skip
+                raise ValueError(
+                    f"SolvedCallback(threshold=None) reads the env spec's reward_threshold, but {env_name} "
+                    "has none: give threshold="
+                )
             self.reward_threshold = float(spec.reward_threshold)
         if self.parent is None:
             self._setup_eval_env()

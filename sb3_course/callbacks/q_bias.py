@@ -91,8 +91,10 @@ class QValueBiasCallback(EvaluationCallback):
             self.logger.record("eval/q_bias_std", self.last_q_bias_std)
             self.logger.record("eval/q_mean", self.last_q_mean)
             if self.verbose >= 1:
-                print(f"Eval num_timesteps={self.num_timesteps}, Q bias={self.last_q_bias_mean:.2f} "
-                      f"+/- {self.last_q_bias_std:.2f}, Q mean={self.last_q_mean:.2f}")  # fmt: skip
+                print(
+                    f"Eval num_timesteps={self.num_timesteps}, Q bias={self.last_q_bias_mean:.2f} "
+                    f"+/- {self.last_q_bias_std:.2f}, Q mean={self.last_q_mean:.2f}"
+                )
             self._dump()
         return True
 

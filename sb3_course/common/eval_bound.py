@@ -6,7 +6,7 @@ truncated, as gymnasium's time limits truncate, and a warning names the env and 
 its own (``spec.max_episode_steps``, a ``TimeLimit`` wrapper) keeps it. Training envs are never bounded here.
 
 Used by our evaluation callbacks (``eval_max_episode_steps=``), ``sb3_course.offline.evaluate`` and, through
-:mod:`sb3_course.eval_limit`, the launcher's ``--eval-max-episode-steps N`` (train's ``EvalCallback``, ``enjoy``,
+:mod:`sb3_course.launcher.eval_limit`, the launcher's ``--eval-max-episode-steps N`` (train's ``EvalCallback``, ``enjoy``,
 ``record-video``, and ``compare`` through train).
 """
 

@@ -122,13 +122,17 @@ def _make_single_env(training_env: VecEnv) -> gym.Env:
             except Exception as error:
                 reason = f"gym.make({spec.id}) failed: {error}"
     if not isinstance(base, DummyVecEnv):
-        raise ValueError(f"Cannot build an eval env like the training env: {reason}, and {type(base).__name__} "
-                         f"sub-envs cannot be copied; {ASK_FOR_EVAL_ENV}")  # fmt: skip
+        raise ValueError(
+            f"Cannot build an eval env like the training env: {reason}, and {type(base).__name__} "
+            f"sub-envs cannot be copied; {ASK_FOR_EVAL_ENV}"
+        )
     try:
         return _copy_without_log_files(base.envs[0])
     except Exception as error:
-        raise ValueError(f"Cannot build an eval env like the training env: {reason}, and copying its first sub-env "
-                         f"failed ({error}); {ASK_FOR_EVAL_ENV}") from error  # fmt: skip
+        raise ValueError(
+            f"Cannot build an eval env like the training env: {reason}, and copying its first sub-env "
+            f"failed ({error}); {ASK_FOR_EVAL_ENV}"
+        ) from error
 
 
 def _channels_order(stacked: StackedObservations) -> str | dict[str, Any]:

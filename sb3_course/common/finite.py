@@ -44,8 +44,8 @@ def check_array(values: np.ndarray, what: str, when: str, locate: Callable[[int]
     """
     if not ENABLED or values.dtype.kind != "f":
         return
-    # the sum of squares is NaN / inf where a value is: 2-3x faster than np.isfinite(values).all() on the small
-    # arrays of a step; where it overflows (|x| > 1e19 in float32), the exact test decides
+    # the sum of squares is NaN / inf where a value is: faster than np.isfinite(values).all() on the small arrays of
+    # a step (docs/benchmarks.md, "Non-finite checks"); where it overflows (|x| > 1e19 in float32), the exact test decides
     if math.isfinite(np.vdot(values, values)) or np.isfinite(values).all():
         return
     rows = values.reshape(len(values), -1)

@@ -43,13 +43,15 @@ def load_collection_model(spec: str | Path, device: th.device | str = "cpu", tru
     Load a saved SB3-family model to collect data with.
 
     :param spec: ``"ALGO:PATH"`` (``ALGO`` a class name of stable_baselines3, sb3_contrib or sb3_course, any case,
-        e.g. ``"ppo:logs/ppo.zip"``), or a ``PATH`` alone, whose algorithm is then found from the saved policy class
+        e.g. ``"ppo:logs/ppo.zip"``, or an installed plugin's ``--algo`` name), or a ``PATH`` alone, whose algorithm
+        is then found from the saved policy class
     :param device: device to load it on
     :param trust: load it with ``ALGO.load``, which un-pickles the zip (runs what it holds: only a file you trust);
         by default with ``sb3_course.safe_load``, which un-pickles nothing (and refuses, naming the entry, a zip that
         only un-pickling could rebuild)
     :return: the model, loaded with a replay buffer of size 1 (it only acts)
     """
+    from sb3_course.common.plugin import installed_algorithm
     from sb3_course.common.safe_load import UnsafeFileError, read_data, safe_load
 
     algo_name, path = split_model_spec(spec)
@@ -59,17 +61,22 @@ def load_collection_model(spec: str | Path, device: th.device | str = "cpu", tru
     for package_name in ALGORITHM_PACKAGES:
         candidates.update(algorithm_classes(package_name))
     if algo_name:
-        if algo_name.lower() not in candidates:
-            raise ValueError(f"Unknown algorithm {algo_name!r} in collection_policy; known: {', '.join(sorted(candidates))}")
-        algo_class = candidates[algo_name.lower()]
+        # a class name of the packages, else an installed plugin's --algo name
+        found_class = candidates.get(algo_name.lower()) or installed_algorithm(algo_name)
+        if found_class is None:
+            raise ValueError(f"Unknown algorithm {algo_name!r} in collection_policy; known: {', '.join(sorted(candidates))} "
+                             "and the installed plugins' names")  # fmt: skip
+        algo_class = found_class
     else:
         entry = read_data(path).get("policy_class")
         module_name = str(entry.get("__module__", "?")) if isinstance(entry, dict) else "?"
         # the algorithm of the policy's package (stable_baselines3.dqn.policies -> DQN), among the known ones only
         found = {cls for cls in candidates.values() if cls.__module__.rpartition(".")[0] == module_name.rpartition(".")[0]}
         if len(found) != 1:
-            raise ValueError(f"Cannot tell which algorithm saved {str(path)!r} (its policy comes from {module_name}): "
-                             f"use collection_policy='ALGO:{path}', e.g. 'ppo:{path}', or pass the loaded model")  # fmt: skip
+            raise ValueError(
+                f"Cannot tell which algorithm saved {str(path)!r} (its policy comes from {module_name}): "
+                f"use collection_policy='ALGO:{path}', e.g. 'ppo:{path}', or pass the loaded model"
+            )
         algo_class = found.pop()
     kwargs: dict[str, Any] = {"buffer_size": 1} if issubclass(algo_class, OffPolicyAlgorithm) else {}
     if trust:
@@ -79,5 +86,6 @@ def load_collection_model(spec: str | Path, device: th.device | str = "cpu", tru
             warnings.filterwarnings("ignore", message=".* only as a pickle")  # train_freq...: it only acts
             return safe_load(path, device=device, algo=algo_class, **kwargs)
     except UnsafeFileError as error:
-        raise UnsafeFileError(f"{error} (the collection_policy: allow_pickle=True loads it with {algo_class.__name__}.load, "
-                              "which un-pickles it)") from error  # fmt: skip
+        raise UnsafeFileError(
+            f"{error} (the collection_policy: allow_pickle=True loads it with {algo_class.__name__}.load, which un-pickles it)"
+        ) from error

@@ -40,7 +40,7 @@ def get_random_state(action_space_rng: np.random.Generator) -> dict[str, Any]:
     :param action_space_rng: the generator of the model's action space (``action_space.np_random``)
     :return: the state of every generator a run draws from, as plain JSON: numpy's and ``random``'s global ones, the
         action space's, torch's CPU one (and CUDA's, when there is one) as hex strings of their bytes (a list of
-        5056 ints would take 70 KB of the zip's indented, uncompressed ``data``)
+        5056 ints, one a line in the zip's indented, uncompressed ``data``, would be several times larger)
     """
     _, key, pos, has_gauss, cached_gaussian = np.random.get_state(legacy=True)
     version, internal, gauss_next = random.getstate()
@@ -77,8 +77,9 @@ def set_random_state(state: Any, action_space_rng: np.random.Generator) -> None:
         if type(numpy_state["pos"]) is not int or not 0 <= numpy_state["pos"] <= 624 or numpy_state["has_gauss"] not in (0, 1):
             raise ValueError(f"numpy's position {numpy_state['pos']!r} is not in [0, 624] or has_gauss not 0 or 1")
         numpy_rng = np.random.RandomState()
-        numpy_rng.set_state(("MT19937", key.astype(np.uint32), numpy_state["pos"], numpy_state["has_gauss"],
-                             numpy_state["cached_gaussian"]))  # fmt: skip
+        numpy_rng.set_state(
+            ("MT19937", key.astype(np.uint32), numpy_state["pos"], numpy_state["has_gauss"], numpy_state["cached_gaussian"])
+        )
         random_rng = random.Random()
         random_rng.setstate((random_state["version"], tuple(random_state["internal"]), random_state["gauss_next"]))
         space_rng = np.random.Generator(type(action_space_rng.bit_generator)())

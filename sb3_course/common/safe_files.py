@@ -42,10 +42,17 @@ NUMPY_GLOBALS = [
     *("numpy.random._mt19937:MT19937", "numpy.random._philox:Philox", "numpy.random._sfc64:SFC64"),
     *("numpy.random.bit_generator:SeedSequence", "numpy.random.bit_generator:__pyx_unpickle_SeedSequence"),
 ]
-SPACE_GLOBALS = [f"gymnasium.spaces.{module}:{name}" for module, name in (
-    ("box", "Box"), ("discrete", "Discrete"), ("multi_discrete", "MultiDiscrete"), ("multi_binary", "MultiBinary"),
-    ("dict", "Dict"), ("tuple", "Tuple"),
-)]  # fmt: skip
+SPACE_GLOBALS = [
+    f"gymnasium.spaces.{module}:{name}"
+    for module, name in (
+        ("box", "Box"),
+        ("discrete", "Discrete"),
+        ("multi_discrete", "MultiDiscrete"),
+        ("multi_binary", "MultiBinary"),
+        ("dict", "Dict"),
+        ("tuple", "Tuple"),
+    )
+]
 VEC_NORMALIZE_GLOBALS = [*NUMPY_GLOBALS, *SPACE_GLOBALS, "collections:OrderedDict"]
 VEC_NORMALIZE_GLOBALS += ["stable_baselines3.common.vec_env.vec_normalize:VecNormalize"]
 VEC_NORMALIZE_GLOBALS += ["stable_baselines3.common.running_mean_std:RunningMeanStd"]
@@ -62,8 +69,10 @@ def _tag_name(tag: str) -> str:
 
 def _refuse_tag(loader: yaml.SafeLoader, node: yaml.Node, why: str = "builds a Python object, running code") -> NoReturn:
     where = node.start_mark
-    raise UnsafeFileError(f"Refusing {where.name!r}: its tag {_tag_name(node.tag)!r} (line {where.line + 1}) {why}; the "
-                          "zoo writes only YAML's types, OrderedDict, tuples and torch / SB3 classes there")  # fmt: skip
+    raise UnsafeFileError(
+        f"Refusing {where.name!r}: its tag {_tag_name(node.tag)!r} (line {where.line + 1}) {why}; the "
+        "zoo writes only YAML's types, OrderedDict, tuples and torch / SB3 classes there"
+    )
 
 
 def _ordered_dict(loader: yaml.SafeLoader, node: yaml.Node) -> OrderedDict:
@@ -143,8 +152,10 @@ def literal_kwargs(text: str, path: str | Path, key: str) -> dict[str, Any]:
             kwargs = ast.literal_eval(tree)
     if isinstance(kwargs, dict) and all(isinstance(name, str) for name in kwargs):
         return kwargs
-    raise UnsafeFileError(f"Refusing {str(path)!r}: its entry {key!r} is {text[:80]!r}, which the zoo would eval(); "
-                          "expected true, false or literal arguments: 'dict(norm_obs=True, norm_reward=False)'")  # fmt: skip
+    raise UnsafeFileError(
+        f"Refusing {str(path)!r}: its entry {key!r} is {text[:80]!r}, which the zoo would eval(); "
+        "expected true, false or literal arguments: 'dict(norm_obs=True, norm_reward=False)'"
+    )
 
 
 def _wrapper_names(value: Any) -> Iterator[tuple[Any, Any]]:
@@ -169,9 +180,11 @@ def check_wrappers(path: str | Path, hyperparams: Mapping[str, Any]) -> None:
                 with suppress(ImportError):
                     found = getattr(importlib.import_module(module_name), class_name, None)
             if not (isinstance(found, type) and issubclass(found, base) and isinstance(kwargs, dict)):
-                raise UnsafeFileError(f"Refusing {str(path)!r}: its entry {key!r} names {name!r} with {kwargs!r}; "
-                                      f"expected a {base.__module__}.{base.__qualname__} class of an installed package "
-                                      "and a mapping of its arguments")  # fmt: skip
+                raise UnsafeFileError(
+                    f"Refusing {str(path)!r}: its entry {key!r} names {name!r} with {kwargs!r}; "
+                    f"expected a {base.__module__}.{base.__qualname__} class of an installed package "
+                    "and a mapping of its arguments"
+                )
 
 
 def saved_hyperparams(
@@ -247,8 +260,10 @@ class RestrictedUnpickler(pickle.Unpickler):
 
     def find_class(self, module: str, name: str) -> Any:
         if (module, name) not in self.allowed:
-            raise UnsafeFileError(f"Refusing {self.path!r}: it un-pickles {module}.{name}, which is not part of {self.what} "
-                                  f"(its classes, numpy arrays, gymnasium spaces, plain types); {self.fix}")  # fmt: skip
+            raise UnsafeFileError(
+                f"Refusing {self.path!r}: it un-pickles {module}.{name}, which is not part of {self.what} "
+                f"(its classes, numpy arrays, gymnasium spaces, plain types); {self.fix}"
+            )
         return self.allowed[(module, name)]
 
     def load_checked(self, expected: tuple[type, ...]) -> Any:

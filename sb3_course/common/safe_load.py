@@ -5,8 +5,9 @@ SB3's ``load`` un-cloudpickles every entry of the zip's ``data`` that JSON could
 spaces, the schedules, ...): a zip from a stranger can run any code (SB3 #1852, #2281). Beside each pickle SB3
 writes plain JSON fields (the class's module and methods, a space's bounds, a schedule's values); ``safe_load``
 rebuilds the objects from those, the classes only from an allowlist of the installed SB3 / sb3-contrib / sb3-course
-classes, reads the tensors with ``torch.load(..., weights_only=True)``, and refuses, naming the key, a zip that
-needs an object it cannot rebuild. The pickles themselves are never decoded.
+classes and those of the installed plugins (:mod:`sb3_course.common.plugin`: it grows with what the user installs,
+never with what a zip says), reads the tensors with ``torch.load(..., weights_only=True)``, and refuses, naming the
+key, a zip that needs an object it cannot rebuild. The pickles themselves are never decoded.
 """
 
 import contextlib
@@ -31,6 +32,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_course.common.models import ALGORITHM_PACKAGES, algorithm_classes
+from sb3_course.common.plugin import installed_algorithm, installed_algorithms
 from sb3_course.common.saved_fields import SERIALIZED, UnsafeFileError, is_pickle, plain_space, refuse, schedule
 
 # run state that is reset before training anyway (``load(env=...)`` discards ``_last_obs`` too; SARSA's next actions
@@ -107,7 +109,23 @@ def named_class(path: Path, key: str, text: str) -> type:
                 cls = getattr(importlib.import_module(module_name), name, None)
             if isinstance(cls, type) and issubclass(cls, base) and (cls.__module__, cls.__qualname__) == (module_name, name):
                 return cls
-    raise refuse(path, key, f"names {text[:80]!r}, not an allowed class (torch layers and optimizers, SB3 extractors)")
+    # the layers an installed plugin names (its zoo_names), already imported by it: the zip's text only picks one
+    if match and module_name:
+        for cls in plugin_layers():
+            if (cls.__module__, cls.__qualname__) == (module_name, name):
+                return cls
+    raise refuse(path, key, f"names {text[:80]!r}, not an allowed class (torch layers and optimizers, SB3 extractors, "
+                            "the layers of the installed plugins)")  # fmt: skip
+
+
+def plugin_layers() -> list[type]:
+    """:return: the classes of the installed plugins' ``zoo_names`` that are layers (of ``CLASS_MODULES``' kinds)"""
+    layers = []
+    for plugin, _ in installed_algorithms():
+        with contextlib.suppress(Exception):  # a name that does not import: that plugin's problem, when it is used
+            objects = plugin.zoo_objects()
+            layers += [obj for obj in objects.values() if isinstance(obj, type) and issubclass(obj, tuple(CLASS_MODULES))]
+    return layers
 
 
 def _policy_kwargs(path: Path, entry: Any) -> dict[str, Any]:
@@ -146,7 +164,8 @@ def classes_in(module_names: Sequence[str], base: type) -> list[type]:
 def policy_classes(algo_class: type[BaseAlgorithm]) -> list[type]:
     """:return: the policies of ``algo_class``: its aliases and the policies defined in its ``policies`` module"""
     package = algo_class.__module__.rpartition(".")[0]
-    return [*algo_class.policy_aliases.values(), *classes_in([f"{package}.policies"], BasePolicy)]
+    # (a class of a top-level module, e.g. a user's own file named with --algo module:Class, has no package)
+    return [*algo_class.policy_aliases.values(), *classes_in([f"{package}.policies"] if package else [], BasePolicy)]
 
 
 def _stores_all_parameters(algo_class: type[BaseAlgorithm], data: dict[str, Any]) -> bool:
@@ -162,9 +181,12 @@ def _classes(
     known = {name: cls for package in ALGORITHM_PACKAGES for name, cls in algorithm_classes(package).items()}
     if isinstance(algo, str):
         by_name = {name.replace("_", ""): cls for name, cls in known.items()}
-        if algo.lower().replace("_", "") not in by_name:
-            raise ValueError(f"Unknown algorithm {algo!r}: expected one of {', '.join(sorted(known))} or a class")
-        algo = by_name[algo.lower().replace("_", "")]
+        # else an installed plugin's --algo name
+        found_class = by_name.get(algo.lower().replace("_", "")) or installed_algorithm(algo)
+        if found_class is None:
+            raise ValueError(f"Unknown algorithm {algo!r}: expected one of {', '.join(sorted(known))}, an installed "
+                             "plugin's name or a class")  # fmt: skip
+        algo = found_class
     candidates = [algo] if algo is not None else list(known.values())
     entry = given.get("policy_class", data.get("policy_class"))
     if "policy_class" in given or isinstance(entry, str):
@@ -172,9 +194,14 @@ def _classes(
         found = {cls: entry for cls in candidates if "policy_class" in given or entry in cls.policy_aliases}
     else:
         found = {}
-        for cls in candidates:
-            with contextlib.suppress(UnsafeFileError):
-                found[cls] = saved_class(path, "policy_class", entry, policy_classes(cls))
+        # the installed plugins' algorithms only when no stock one saved it (a plugin subclassing PPO saves as PPO does)
+        plugins = [] if algo is not None else [cls for _, cls in installed_algorithms() if cls not in candidates]
+        for classes in (candidates, plugins):
+            for cls in classes:
+                with contextlib.suppress(UnsafeFileError):
+                    found[cls] = saved_class(path, "policy_class", entry, policy_classes(cls))
+            if found:
+                break
         if not found:
             saved_class(path, "policy_class", entry, [])  # refuses, naming the class
     if len(found) > 1:
@@ -282,8 +309,9 @@ def safe_load(
     :param path: the model zip (``.zip`` may be left out, as with ``load``)
     :param env: the env to run it on (needed when the zip's spaces cannot be rebuilt, e.g. bounds numpy summarised)
     :param device: device to load it on
-    :param algo: the algorithm (a name of sb3-course, SB3 or sb3-contrib, any case, e.g. ``"ppo"``, or a class);
-        by default found from the saved policy class
+    :param algo: the algorithm (a name of sb3-course, SB3 or sb3-contrib, any case, e.g. ``"ppo"``, an installed
+        plugin's ``--algo`` name, or a class); by default found from the saved policy class (among the installed
+        plugins' algorithms when no stock one saved it)
     :param custom_objects: objects that replace the zip's entries of the same name, as for ``load``
     :param kwargs: attributes to change on the loaded model, as for ``load`` (e.g. ``buffer_size=1``)
     :return: the model
@@ -334,8 +362,11 @@ def safe_load(
         ) from error
     left = sorted(set(defaulted) & set(TRAINING_ONLY))
     if left:
-        warnings.warn(f"{str(path)!r} stores {', '.join(left)} only as a pickle: {algo_class.__name__}'s default is used "
-                      "(it matters only to train further: pass it to safe_load to set it)", stacklevel=2)  # fmt: skip
+        warnings.warn(
+            f"{str(path)!r} stores {', '.join(left)} only as a pickle: {algo_class.__name__}'s default is used "
+            "(it matters only to train further: pass it to safe_load to set it)",
+            stacklevel=2,
+        )
     after_load = getattr(model, "_after_load", None)
     if callable(after_load):
         after_load(given)  # FQI: the files its zip names are opened only if given again

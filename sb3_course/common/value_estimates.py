@@ -198,9 +198,11 @@ def value_estimate(model: object, asked_by: str) -> ValueEstimate:
     """
     found = find_value_estimate(model)
     if found is None:
-        raise ValueError(f"{asked_by} does not support {type(model).__name__}: supported are DQN, QR-DQN, FQI, SAC, TD3, "
-                         "DDPG and the tabular QLearning/SARSA/ExpectedSARSA (Q(s, a)), and actor-critic models with a "
-                         "state-value critic: A2C, PPO, REINFORCE with baseline='value' (V(s)); any other model can "
-                         "implement action_value(observations, actions) or state_value "
-                         "(sb3_course.common.value_estimates)")  # fmt: skip
+        raise ValueError(
+            f"{asked_by} does not support {type(model).__name__}: supported are DQN, QR-DQN, FQI, SAC, TD3, "
+            "DDPG and the tabular QLearning/SARSA/ExpectedSARSA (Q(s, a)), and actor-critic models with a "
+            "state-value critic: A2C, PPO, REINFORCE with baseline='value' (V(s)); any other model can "
+            "implement action_value(observations, actions) or state_value "
+            "(sb3_course.common.value_estimates)"
+        )
     return found

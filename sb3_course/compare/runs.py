@@ -60,11 +60,9 @@ class RunSpec:
     def train_args(self) -> list[str]:
         """:return: the ``sb3-course train`` arguments of the run, without its log folder (``-f``)"""
         budget = [] if self.n_timesteps is None else ["-n", str(self.n_timesteps)]
-        return [
-            "--algo", self.algo, "--env", self.env, "--seed", str(self.seed), *budget,
-            "--eval-freq", str(self.eval_freq), "--eval-episodes", str(self.eval_episodes), "--num-threads", "1",
-            *self.extra_args,
-        ]  # fmt: skip
+        args = ["--algo", self.algo, "--env", self.env, "--seed", str(self.seed), *budget]
+        args += ["--eval-freq", str(self.eval_freq), "--eval-episodes", str(self.eval_episodes), "--num-threads", "1"]
+        return [*args, *self.extra_args]
 
     def folder(self, out: Path) -> Path:
         """

@@ -17,15 +17,27 @@ from stable_baselines3.common.utils import LinearSchedule, obs_as_tensor, polyak
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 from torch.nn import functional as F
 
-from sb3_course.common.checks import check_base_arguments, require_bool, require_choice, require_float, require_int, require_lr
+from sb3_course.common import finite
+from sb3_course.common.checks import (
+    check_base_arguments,
+    require,
+    require_bool,
+    require_choice,
+    require_float,
+    require_int,
+    require_lr,
+    require_train_freq,
+)
+from sb3_course.common.given_files import OpensOnlyGivenFiles
 from sb3_course.common.interrupt import closes_callbacks_on_error
-from sb3_course.common.obs import Observation, first_array, take
+from sb3_course.common.obs import Observation, first_array
 from sb3_course.common.random_state import SavesRandomState
 from sb3_course.common.spaces import check_spaces
+from sb3_course.common.targets import TensorObs, frozen_targets
 from sb3_course.common.transitions import Transitions, check_last_added, check_loss, check_targets, sample_minibatches
-from sb3_course.fqi import collection
-from sb3_course.fqi.offline import learn_offline
+from sb3_course.fqi.collection import COLLECTION_POLICIES, is_collection_policy, load_collector, noisy_epsilon_greedy
 from sb3_course.fqi.policies import CONTINUOUS_POLICIES, CEMQPolicy, CnnPolicy, FQIPolicy, MlpPolicy, MultiInputPolicy
+from sb3_course.offline.datasets import check_dataset, load_dataset
 
 SelfFQI = TypeVar("SelfFQI", bound="FQI")
 
@@ -34,7 +46,7 @@ SUPPORTED_ACTION_SPACES = (spaces.Discrete, spaces.Box)
 SUPPORTED_OBSERVATION_SPACES = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary, spaces.Dict)
 
 
-class FQI(SavesRandomState, OffPolicyAlgorithm):
+class FQI(SavesRandomState, OpensOnlyGivenFiles, OffPolicyAlgorithm):
     """
     Fitted Q-Iteration (FQI), the "full fitted Q-iteration algorithm" of the lectures with neural regressors: after
     each round of ``train_freq`` (N) new transitions, ``n_iterations`` (K) times, the targets
@@ -93,6 +105,9 @@ class FQI(SavesRandomState, OffPolicyAlgorithm):
         "CnnPolicy": CnnPolicy,
         "MultiInputPolicy": MultiInputPolicy,
     }
+    # what a saved FQI names on disk, opened after load() only if given again (see OpensOnlyGivenFiles)
+    file_fields = ("dataset", "collection_policy")
+    trust_fields = ("allow_pickle",)
     policy: FQIPolicy | CEMQPolicy  # type: ignore[assignment]
     replay_buffer: ReplayBuffer
     exploration_schedule: Schedule
@@ -174,13 +189,14 @@ class FQI(SavesRandomState, OffPolicyAlgorithm):
         # saved with the model: a dataset given as a ReplayBuffer object is not, and must be given again to train
         self.offline = dataset is not None
         self.allow_pickle = allow_pickle
-        self._files_named_in_zip: set[str] = set()  # set by load: they are opened only if given again
         self._n_iterations = 0
+        # offline: the callback of the learn() under way, called after each gradient step (see _on_gradient_step)
+        self._offline_callback: BaseCallback | None = None
         self._check_hyperparameters()
         if _init_setup_model:
             self._setup_model()
             if dataset is not None:
-                self.replay_buffer = collection.load_offline_dataset(self)
+                self.replay_buffer = self._load_dataset()
 
     def _check_hyperparameters(self) -> None:
         for name in ("n_iterations", "gradient_steps", "batch_size", "buffer_size", "target_batch_size"):
@@ -191,19 +207,30 @@ class FQI(SavesRandomState, OffPolicyAlgorithm):
             require_float(self, name, 0.0, 1.0)
         require_float(self, "iterate_averaging", 0.0, 1.0, high_open=True)
         if self.reset_each_iteration and self.iterate_averaging > 0:
-            raise ValueError(f"Invalid iterate_averaging={self.iterate_averaging!r}: expected 0 with "
-                             "reset_each_iteration=True (a fresh regressor is no average of the iterate)")  # fmt: skip
+            raise ValueError(
+                f"Invalid iterate_averaging={self.iterate_averaging!r}: expected 0 with "
+                "reset_each_iteration=True (a fresh regressor is no average of the iterate)"
+            )
         require_float(self, "max_grad_norm", 0.0, low_open=True, allow_inf=True)
         for name in ("double_q", "reset_each_iteration", "allow_pickle"):
             require_bool(self, name)
         require_lr(self, "learning_rate")
-        collection.check_arguments(self)  # train_freq, collection_policy, action_noise, dataset, replay_buffer_class
+        require_train_freq(self, "train_freq")
+        accepted = f"one of {COLLECTION_POLICIES}, a SB3 model, or the path of a saved one ('ALGO:PATH' or 'PATH')"
+        require(self, is_collection_policy(self.collection_policy), "collection_policy", accepted)
+        noise = self.action_noise
+        require(self, noise is None or isinstance(noise, ActionNoise), "action_noise", "None or a SB3 ActionNoise")
+        check_dataset(self.dataset, allow_none=True)
+        buffer_class = self.replay_buffer_class
+        valid_class = buffer_class is None or (isinstance(buffer_class, type) and issubclass(buffer_class, ReplayBuffer))
+        require(self, valid_class, "replay_buffer_class", "None or a subclass of SB3's ReplayBuffer")
 
     def _setup_model(self) -> None:
         check_spaces(self, SUPPORTED_OBSERVATION_SPACES, SUPPORTED_ACTION_SPACES)
         if self.action_noise is not None and not isinstance(self.action_space, spaces.Box):
-            raise ValueError(f"Invalid action_noise={self.action_noise!r}: action noise needs a Box action space, "
-                             f"not {self.action_space}")  # fmt: skip
+            raise ValueError(
+                f"Invalid action_noise={self.action_noise!r}: action noise needs a Box action space, not {self.action_space}"
+            )
         if isinstance(self.action_space, spaces.Box):
             self.policy_class = CONTINUOUS_POLICIES.get(self.policy_class, self.policy_class)
         if isinstance(self.train_freq, int):
@@ -214,16 +241,28 @@ class FQI(SavesRandomState, OffPolicyAlgorithm):
             self.exploration_initial_eps, self.exploration_final_eps, self.exploration_fraction
         )
         if self.replay_buffer_class is not None and issubclass(self.replay_buffer_class, HerReplayBuffer):
-            raise ValueError("Invalid replay_buffer_class=HerReplayBuffer: FQI fits the stored transitions, "
-                             "HER relabels samples")  # fmt: skip
+            raise ValueError(
+                "Invalid replay_buffer_class=HerReplayBuffer: FQI fits the stored transitions, HER relabels samples"
+            )
         # a saved collection model is loaded when collection starts (a model loaded only to act never needs it)
         self._collection_model: BaseAlgorithm | None = None
+
+    def _load_dataset(self) -> ReplayBuffer:
+        """:return: the offline dataset, read (unless only the zip this model was loaded from names it), checked finite"""
+        self.require_given("dataset")
+        assert self.dataset is not None, "an offline model has a dataset"
+        buffer = load_dataset(self.dataset, self.observation_space, self.action_space, self.device, self.allow_pickle)
+        Transitions.from_replay_buffer(buffer).check_finite()  # a NaN / inf in the dataset stops training before any fit
+        return buffer
+
+    def _names_file(self, name: str, value: Any) -> bool:
+        return super()._names_file(name, value) and value not in COLLECTION_POLICIES
 
     def transitions(self) -> Transitions:
         """The whole dataset as flat numpy views of the replay buffer (no copy)."""
         return Transitions.from_replay_buffer(self.replay_buffer, self._vec_normalize_env)
 
-    def _to_tensor(self, obs: Observation) -> th.Tensor | dict[str, th.Tensor]:
+    def _to_tensor(self, obs: Observation) -> TensorObs:
         if self._vec_normalize_env is not None:
             obs = self._vec_normalize_env.normalize_obs(obs)  # type: ignore[assignment]
         return obs_as_tensor(obs, self.device)  # type: ignore[arg-type]
@@ -232,41 +271,29 @@ class FQI(SavesRandomState, OffPolicyAlgorithm):
         """
         :param data: the dataset
         :return: ``y_i = r_i + gamma (1 - terminated_i) max_a' Q(s'_i, a')`` of the current iterate for the whole
-            dataset (in chunks under ``no_grad``), shape (len(data),), on the model's device
+            dataset (in chunks of ``target_batch_size``, divided by the CEM population for Box actions), shape
+            (len(data),), on the model's device
         """
         chunk = self.target_batch_size
         if isinstance(self.policy, CEMQPolicy):
             chunk = max(1, chunk // int(self.policy.cem_kwargs["population"]))
-        targets = th.empty(len(data), device=self.device)
         self.policy.set_training_mode(False)
-        with th.no_grad():
-            for start in range(0, len(data), chunk):
-                rows = slice(start, start + chunk)
-                next_q_values = self.policy.max_q(self._to_tensor(take(data.next_observations, rows)), self.double_q)
-                rewards = th.as_tensor(data.rewards[rows], device=self.device)
-                not_terminal = 1.0 - th.as_tensor(data.terminated[rows], device=self.device)
-                # 1-step target of the previous iterate, frozen for the whole iteration
-                targets[rows] = rewards + self.gamma * not_terminal * next_q_values
-        return targets
 
-    def train(  # type: ignore[override]  # returns whether the callback lets training go on
-        self, gradient_steps: int, batch_size: int = 256, n_iterations: int | None = None, callback: BaseCallback | None = None
-    ) -> bool:
+        def max_q(next_obs: TensorObs, rows: slice) -> th.Tensor:
+            return self.policy.max_q(next_obs, self.double_q)
+
+        return frozen_targets(data, max_q, self.gamma, chunk, self._to_tensor, self.device)
+
+    def train(self, gradient_steps: int, batch_size: int) -> None:
         """
-        ``n_iterations`` (K) fitted Q-iterations on the whole dataset, each a regression of ``gradient_steps`` (S) steps.
-
-        :param gradient_steps: S
-        :param batch_size: transitions per minibatch
-        :param n_iterations: K, by default ``self.n_iterations`` (the offline loop fits one iteration per call)
-        :param callback: offline mode: called after every gradient step, which is one timestep
-        :return: False if the callback stopped training
+        K = ``n_iterations`` fitted Q-iterations on the whole dataset (offline: one, which ``learn()`` repeats), each a
+        regression of S = ``gradient_steps`` minibatch steps on frozen targets.
         """
         self._update_learning_rate(self.policy.optimizer)
         loss_fn = F.smooth_l1_loss if self.loss == "huber" else F.mse_loss
         data = self.transitions()
         losses, q_means = [], []
-        continue_training = True
-        for _ in range(self.n_iterations if n_iterations is None else n_iterations):
+        for _ in range(1 if self.offline else self.n_iterations):
             # (1) y_i = r_i + gamma (1 - terminated_i) max_a' Q_k(s'_i, a'): once for the whole dataset, then frozen
             targets = self.compute_targets(data)
             target_mean = check_targets(targets, when := f"iteration {self._n_iterations}, num_timesteps={self.num_timesteps}")
@@ -289,13 +316,9 @@ class FQI(SavesRandomState, OffPolicyAlgorithm):
                 self._n_updates += 1
                 losses.append(loss.item())
                 q_means.append(current_q_values.mean().item())
-                if callback is not None:
-                    # offline: one gradient step is one timestep
-                    self.num_timesteps += 1
-                    callback.update_locals(locals())
-                    continue_training = callback.on_step()
-                    if not continue_training:
-                        break
+                continue_training = self._on_gradient_step(locals())  # offline: a timestep, the callback's step
+                if not continue_training:
+                    break
             check_loss(losses[-1], when)  # (a NaN loss makes every later one NaN)
             if not continue_training:
                 break  # stopped within the iteration: it does not count
@@ -306,10 +329,8 @@ class FQI(SavesRandomState, OffPolicyAlgorithm):
             self.logger.record("train/target_mean", target_mean)
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/n_iterations", self._n_iterations)
-        if losses:
-            self.logger.record("train/loss", float(np.mean(losses)))
-            self.logger.record("train/q_mean", float(np.mean(q_means)))
-        return continue_training
+        self.logger.record("train/loss", float(np.mean(losses)))
+        self.logger.record("train/q_mean", float(np.mean(q_means)))
 
     @closes_callbacks_on_error
     def learn(
@@ -323,8 +344,66 @@ class FQI(SavesRandomState, OffPolicyAlgorithm):
     ) -> SelfFQI:
         if not self.offline:
             return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
-        learn_offline(self, total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
+        self._learn_offline(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
         return self
+
+    def _learn_offline(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback,
+        log_interval: int,
+        tb_log_name: str,
+        reset_num_timesteps: bool,
+        progress_bar: bool,
+    ) -> None:
+        """
+        ``learn()`` with a dataset: the env never steps, one timestep is one gradient step (the callback follows each),
+        and iterations of ``gradient_steps`` steps follow one another until ``total_timesteps`` gradient steps.
+        """
+        if self.dataset is None:
+            raise ValueError(
+                "This offline model was trained on a ReplayBuffer object, which is not saved: "
+                "load it with FQI.load(path, dataset=buffer) to train it again"
+            )
+        # a loaded model gets its dataset back only when it trains again
+        if self.replay_buffer.size() <= 1:
+            self.replay_buffer = self._load_dataset()
+        self._restore_random_state(reset_num_timesteps)
+        total_timesteps, callback = BaseAlgorithm._setup_learn(  # OffPolicyAlgorithm's marks the last transition done
+            self, total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
+        callback.on_training_start(locals(), globals())
+        self._offline_callback = callback
+        try:
+            iteration = 0
+            while self.num_timesteps < total_timesteps:
+                self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
+                # one fitted Q-iteration of S steps (fewer at the end of the budget)
+                n_iterations = self._n_iterations
+                self.train(min(self.gradient_steps, total_timesteps - self.num_timesteps), self.batch_size)
+                iteration += 1
+                if log_interval is not None and iteration % log_interval == 0:
+                    self.logger.record("time/iterations", iteration, exclude="tensorboard")
+                    self.logger.dump(step=self.num_timesteps)
+                if self._n_iterations == n_iterations:
+                    break  # the callback stopped training within the iteration
+        finally:
+            self._offline_callback = None
+        callback.on_training_end()
+
+    def _on_gradient_step(self, train_locals: dict[str, Any]) -> bool:
+        """
+        After each gradient step of ``train()``. Offline, a gradient step is one timestep, and the callback's step;
+        online, SB3's ``collect_rollouts`` calls the callback after each env step, and this does nothing.
+
+        :param train_locals: the locals of ``train()``, for the callback
+        :return: False if the callback stops training
+        """
+        if self._offline_callback is None:
+            return True
+        self.num_timesteps += 1
+        self._offline_callback.update_locals(train_locals)
+        return self._offline_callback.on_step()
 
     def _on_step(self) -> None:
         check_last_added(self.replay_buffer, self.num_timesteps)  # the step just stored: NaN / inf stop training here
@@ -334,7 +413,29 @@ class FQI(SavesRandomState, OffPolicyAlgorithm):
     def _sample_action(
         self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
     ) -> tuple[np.ndarray, np.ndarray]:
-        return collection.collection_actions(self, learning_starts, action_noise, n_envs)
+        """:return: the actions of the collection policy to step the envs with, and to store (``Box``: scaled to [-1, 1])"""
+        assert self._last_obs is not None, "self._last_obs was not set"
+        if self.num_timesteps == self._num_timesteps_at_start:  # the first step of learn(): the env was just reset
+            finite.check_observation(self._last_obs, "reset observation", f"num_timesteps={self.num_timesteps}")
+        if self.collection_policy == "random" or self.num_timesteps < learning_starts:
+            action = np.array([self.action_space.sample() for _ in range(n_envs)])
+        else:
+            action = noisy_epsilon_greedy(self._collector(), self._last_obs, self.exploration_rate, self.policy, action_noise)
+        if isinstance(self.action_space, spaces.Box):
+            # SB3's off-policy buffers store Box actions scaled to [-1, 1]
+            return action, self.policy.scale_action(action)
+        return action, action
+
+    def _collector(self) -> BaseAlgorithm:
+        """:return: the model whose greedy actions are collected: this one, or the collection model (loaded once)"""
+        if isinstance(self.collection_policy, BaseAlgorithm):
+            return self.collection_policy
+        if self.collection_policy in COLLECTION_POLICIES:
+            return self
+        if self._collection_model is None:
+            self.require_given("collection_policy")
+            self._collection_model = load_collector(self.collection_policy, self.device, self.allow_pickle)
+        return self._collection_model
 
     def predict(
         self,
@@ -371,25 +472,12 @@ class FQI(SavesRandomState, OffPolicyAlgorithm):
 
     def _excluded_save_params(self) -> list[str]:
         # the dataset stays where it is (a ReplayBuffer object is excluded); the collection model is not saved
-        excluded = [*super()._excluded_save_params(), "_collection_model", "exploration_schedule", "allow_pickle"]
-        excluded.append("_files_named_in_zip")
+        excluded = [*super()._excluded_save_params(), "_collection_model", "exploration_schedule", "_offline_callback"]
         if not isinstance(self.dataset, (str, Path)):
             excluded.append("dataset")
         if isinstance(self.collection_policy, BaseAlgorithm):
             excluded.append("collection_policy")
         return excluded
-
-    @classmethod
-    def load(cls: type[SelfFQI], path: Any, *args: Any, **kwargs: Any) -> SelfFQI:  # type: ignore[override]
-        """``BaseAlgorithm.load``; the dataset and collection model its zip names are used only if given again."""
-        model = super().load(path, *args, **kwargs)
-        model._after_load({**(kwargs.get("custom_objects") or {}), **kwargs})
-        return model
-
-    def _after_load(self, given: dict[str, Any]) -> None:
-        """After ``FQI.load`` / ``sb3_course.safe_load``: trust what the caller gives again, not what the zip says."""
-        self.allow_pickle = bool(given.get("allow_pickle", False))
-        self._files_named_in_zip = collection.files_named_in_zip(self, given)
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "policy.optimizer"], []

@@ -43,8 +43,10 @@ def _check_arrays(name: str, observation_space: spaces.Space, action_space: spac
     for field, (array, shape) in expected.items():
         if not isinstance(array, np.ndarray) or array.shape != shape:
             found = f"of shape {array.shape}" if isinstance(array, np.ndarray) else f"a {type(array).__name__}"
-            raise ValueError(f"The dataset {name!r} does not match its spaces {observation_space}, {action_space}: "
-                             f"{field} {found}, expected an array of shape {shape}")  # fmt: skip
+            raise ValueError(
+                f"The dataset {name!r} does not match its spaces {observation_space}, {action_space}: "
+                f"{field} {found}, expected an array of shape {shape}"
+            )
     if not (isinstance(buffer.pos, (int, np.integer)) and 0 <= buffer.pos <= buffer.buffer_size):
         raise ValueError(f"The dataset {name!r} has pos={buffer.pos!r}: expected an integer in [0, {buffer.buffer_size}]")
 

@@ -30,6 +30,7 @@ from sb3_course.common.checks import (
 from sb3_course.common.obs import Observation, first_array, map_obs, take
 from sb3_course.common.safe_load import safe_load
 from sb3_course.common.spaces import UnsupportedSpaceError
+from sb3_course.common.targets import TensorObs, frozen_targets
 from sb3_course.common.transitions import Transitions, check_loss, check_targets, sample_minibatches
 from sb3_course.offline.datasets import load_dataset
 
@@ -72,8 +73,10 @@ def mean_with_ci(values: np.ndarray, seed: int | None = None, level: float = 0.9
     value = float(values.mean())
     if len(values) < 2 or np.all(values == values[0]):
         return value, (value, value)
-    ci = stats.bootstrap((values,), np.mean, confidence_level=level, method="percentile",
-                         random_state=np.random.default_rng(seed)).confidence_interval  # fmt: skip
+    bootstrap = stats.bootstrap(
+        (values,), np.mean, confidence_level=level, method="percentile", random_state=np.random.default_rng(seed)
+    )
+    ci = bootstrap.confidence_interval
     return value, (float(ci.low), float(ci.high))
 
 
@@ -183,8 +186,10 @@ class FQE:
         require_int(dict(n_iterations=n_iterations), "n_iterations", 1, allow_none=True)
         require_int(self, "final_batch_size", 1, allow_none=True)
         if n_iterations is None and self.gamma == 1.0:
-            raise ValueError("Invalid n_iterations=None with gamma=1.0: the number of iterations follows the horizon "
-                             "1 / (1 - gamma), infinite here; give n_iterations (an integer >= 1)")  # fmt: skip
+            raise ValueError(
+                "Invalid n_iterations=None with gamma=1.0: the number of iterations follows the horizon "
+                "1 / (1 - gamma), infinite here; give n_iterations (an integer >= 1)"
+            )
         require_lr(self, "learning_rate")
         require_choice(self, "loss", LOSSES)
         require_float(self, "max_grad_norm", 0.0, low_open=True, allow_inf=True)
@@ -212,8 +217,15 @@ class FQE:
             net = QNetwork(self.observation_space, self.action_space, extractor, extractor.features_dim, self.net_arch)
         else:
             assert isinstance(self.action_space, spaces.Box)
-            net = ContinuousCritic(self.observation_space, self.action_space, self.net_arch, extractor,  # type: ignore[assignment]
-                                   extractor.features_dim, n_critics=1, share_features_extractor=False)  # fmt: skip
+            net = ContinuousCritic(  # type: ignore[assignment]
+                self.observation_space,
+                self.action_space,
+                self.net_arch,
+                extractor,
+                extractor.features_dim,
+                n_critics=1,
+                share_features_extractor=False,
+            )
         return net.to(self.device)
 
     def _to_tensor(self, obs: Observation) -> th.Tensor | dict[str, th.Tensor]:
@@ -267,22 +279,14 @@ class FQE:
         """
         :param next_policy: :meth:`policy_of` the dataset's next observations
         :return: ``y_i = r_i + gamma (1 - terminated_i) E_{a' ~ pi(.|s'_i)} Q(s'_i, a')`` of the current iterate
-            for the whole dataset, shape (len(data),), on the device
+            for the whole dataset (the policy's Bellman expectation operator), shape (len(data),), on the device
         """
-        data, chunk = self.data, self.target_batch_size
-        targets = th.empty(len(data), device=self.device)
         self.q_net.set_training_mode(False)
-        with th.no_grad():
-            for start in range(0, len(data), chunk):
-                rows = slice(start, start + chunk)
-                next_q = self._expected_q(
-                    self._to_tensor(take(data.next_observations, rows)), th.as_tensor(next_policy[rows], device=self.device)
-                )
-                rewards = th.as_tensor(data.rewards[rows], device=self.device)
-                not_terminal = 1.0 - th.as_tensor(data.terminated[rows], device=self.device)
-                # 1-step target of the policy's Bellman expectation operator, frozen for the whole iteration
-                targets[rows] = rewards + self.gamma * not_terminal * next_q
-        return targets
+
+        def expected_q(next_obs: TensorObs, rows: slice) -> th.Tensor:
+            return self._expected_q(next_obs, th.as_tensor(next_policy[rows], device=self.device))
+
+        return frozen_targets(self.data, expected_q, self.gamma, self.target_batch_size, self._to_tensor, self.device)
 
     def _policy_in_chunks(self, observations: Observation) -> np.ndarray:
         n = len(first_array(observations))

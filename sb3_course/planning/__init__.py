@@ -5,6 +5,17 @@ from sb3_course.planning.dynamic_programming import (
     policy_iteration,
     value_iteration,
 )
+from sb3_course.planning.grid import GridLayout
 from sb3_course.planning.mdp import TabularMDP
+from sb3_course.planning.plots import plot_values
 
-__all__ = ["PlanningResult", "TabularMDP", "epsilon_greedy_policy", "policy_evaluation", "policy_iteration", "value_iteration"]
+__all__ = [
+    "GridLayout",
+    "PlanningResult",
+    "TabularMDP",
+    "epsilon_greedy_policy",
+    "plot_values",
+    "policy_evaluation",
+    "policy_iteration",
+    "value_iteration",
+]

@@ -18,10 +18,10 @@ class TabularMDP:
     A finite MDP as dense numpy arrays, for exact planning.
 
     The episode ends with the outcomes flagged ``terminated`` in ``P``: their probability mass is left out of
-    ``transitions`` (nothing is bootstrapped after a true termination), so that for any value vector ``v``
+    ``transitions`` (nothing is bootstrapped after a true termination), so that for any value vector ``v``::
 
-    ``Q(s, a) = rewards[s, a] + gamma * (transitions[s, a] @ v)
-              = sum_{(p, s', r, d) in P[s][a]} p * (r + gamma * (1 - d) * v(s'))``.
+        Q(s, a) = rewards[s, a] + gamma * (transitions[s, a] @ v)
+                = sum_{(p, s', r, d) in P[s][a]} p * (r + gamma * (1 - d) * v(s'))
 
     Time limits (``TimeLimit``) are not part of the MDP: its values are the infinite-horizon ones, which is what
     a learner that bootstraps at truncation converges to.

@@ -1,7 +1,10 @@
 """
-The tabular methods' schedules and epsilon-greedy draws, planned many steps ahead in a few array operations (the
-per-step path of ``TabularAlgorithm`` is a few microseconds: docs/benchmarks.md, tabular throughput), and the greedy
-action with its ties broken at random.
+The tabular methods' schedules and epsilon-greedy draws, planned many steps ahead in a few array operations (so that
+a step of ``TabularAlgorithm`` is a few numpy calls: docs/benchmarks.md, "Tabular methods"), and the greedy action
+with its ties broken at random.
+
+The planned steps are plain tuples, unpacked into named variables where they are used: a ``NamedTuple`` built per
+step measurably slows the step (docs/benchmarks.md, "The per-step tricks, one by one").
 """
 
 from collections.abc import Iterator
@@ -16,14 +19,14 @@ PLAN_STEPS = 256
 MAX_PLANNED_DRAWS = 2**20
 
 
-# a uniformly random order of the actions in each row of a (batch, n_actions) array of action values: the flat indices
-# of each row's entries in that order (batch, n_actions), the actions of each row in that order laid flat
-# (batch * n_actions,), the flat index of each row's first entry (batch,). (A plain tuple: a NamedTuple per planned
-# step cost 0.5 us a step)
+#: ``(flat, actions, row_starts)``: a uniformly random order of the actions in each row of a ``(batch, n_actions)``
+#: array of action values: the flat indices of each row's entries in that order ``(batch, n_actions)``, the actions of
+#: each row in that order laid flat ``(batch * n_actions,)``, the flat index of each row's first entry ``(batch,)``
 RandomOrder = tuple[np.ndarray, np.ndarray, np.ndarray]
-# (coins, random actions, random orders of the actions for the ties) of a batch of states
+#: ``(explore, random_actions, order)`` of a batch of states: the coins, the random actions, the random orders of the
+#: actions that break the greedy ties
 Exploration = tuple[np.ndarray, np.ndarray, RandomOrder]
-# (progress remaining, epsilon, alpha, this step's exploration draws for the n_envs envs)
+#: ``(progress_remaining, epsilon, alpha, exploration)``: the schedules of one step and its draws for the ``n_envs`` envs
 PlannedStep = tuple[float, float, float, Exploration]
 
 
@@ -44,8 +47,8 @@ def greedy_actions(q_values: np.ndarray, order: RandomOrder) -> np.ndarray:
     :return: the greedy actions (table indices), ``(batch,)``
     """
     flat, actions, row_starts = order
-    # each row in the random order, its first best entry, that entry's action: 2.0-2.4 us a step less than one key
-    # per action, 6.2-6.8 less than the k-th maximiser picked by one draw (docs/benchmarks.md, the per-step tricks)
+    # each row in the random order, its first best entry, that entry's action (cheaper than one key per action or the
+    # k-th maximiser picked by one draw: docs/benchmarks.md, "The per-step tricks, one by one")
     return actions[row_starts + q_values.ravel()[flat].argmax(axis=1)]
 
 

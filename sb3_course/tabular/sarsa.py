@@ -52,7 +52,7 @@ class SARSA(TabularAlgorithm):
             return self._epsilon_greedy(self._q[states])
         # a' drawn in s' by the last update; a fresh draw where the env is elsewhere now (reset after a time limit)
         if states is self._next_states:
-            # the same array unless a time limit cut an episode (skips 1.2 us of ~16 a step: docs/benchmarks.md)
+            # the same array unless a time limit cut an episode (no comparison then: docs/benchmarks.md, "The per-step tricks")
             return self._next_actions
         elsewhere = states != self._next_states
         if not elsewhere.any():

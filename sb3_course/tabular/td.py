@@ -258,7 +258,8 @@ class TabularAlgorithm(SavesRandomState, BaseAlgorithm):
         :param terminated: the episode terminated (False where a time limit truncated it); None: no episode ended
         :return: the TD errors, ``(n_envs,)`` (the sum of their squares is added up for the logs)
         """
-        # Q(s, a) = q_flat[pairs]: one flat index to read, count, scatter (0.6-1 us/step less than q[s, a]: benchmarks.md)
+        # Q(s, a) = q_flat[pairs]: one flat index to read, count and scatter, cheaper than q[s, a] (docs/benchmarks.md,
+        # "The per-step tricks, one by one")
         q_flat, pairs = self._q_flat, states * self._n_actions + actions
         # 1 - terminated (None: no episode ended at this step)
         not_terminal = 1.0 if terminated is None else 1.0 - terminated
@@ -280,12 +281,12 @@ class TabularAlgorithm(SavesRandomState, BaseAlgorithm):
         """
         planned = next(self._plan, None)
         if planned is None:
-            # epsilon-greedy draws planned PLAN_STEPS steps ahead: Q-learning at 0.80-0.84 of the env's speed instead
-            # of 0.73-0.77 with per-step draws (2026-12-13, before the random tie-break: docs/benchmarks.md)
+            # the schedules and epsilon-greedy draws of the next PLAN_STEPS steps, in a few array operations (faster
+            # than drawing at every step: docs/benchmarks.md, "Tabular methods")
             self._plan = plan_steps(self, PLAN_STEPS)
             planned = next(self._plan)
         self._current_progress_remaining, self.exploration_rate, self._alpha, self._step_exploration = planned
-        # table indices; no subtraction where the space starts at 0 (1.4-1.7 us of ~18 a step: docs/benchmarks.md)
+        # table indices; no subtraction where the space starts at 0 (docs/benchmarks.md, "The per-step tricks, one by one")
         obs_start, last_obs = self._observation_start, self._last_obs
         assert isinstance(last_obs, np.ndarray)
         states = last_obs - obs_start if obs_start else last_obs
@@ -357,8 +358,8 @@ class TabularAlgorithm(SavesRandomState, BaseAlgorithm):
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
         assert self.env is not None
-        # numpy, not torch, on the per-step path: a step is ~20 numpy calls of 0.5-1 us on n_envs numbers, the floor
-        # measured in docs/benchmarks.md (tabular throughput); this view writes into the policy's parameter
+        # numpy, not torch, on the per-step path: a step is about 20 numpy calls on n_envs numbers (docs/benchmarks.md,
+        # "Tabular methods"); this view writes into the policy's parameter
         self._q = self.policy.numpy_table()
         self._q_flat = self._q.reshape(-1)
         # planned for this call's total_timesteps
