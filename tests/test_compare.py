@@ -337,7 +337,10 @@ def test_ray_missing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: py
         (["--envs", "CartPole-v1", "--algos", "a2c", "--seeds", "1", "--threshold", "x=y"], "expected a number T or ENV=T"),
         (["--envs", "CartPole-v1", "--algos", "a2c", "--seeds", "1", "--ray-address", "auto"], "needs --executor ray"),
         (["--from-logs", "logs", "-params", "n_envs:1"], "takes no sb3-course train arguments: -params n_envs:1"),
-        (["--envs", "CartPole-v1", "--algos", "a2c", "--seeds", "1", "--check", "missing.json"], "missing.json: no such"),
+        (
+            ["--envs", "CartPole-v1", "--algos", "a2c", "--seeds", "1", "--check", "missing.json"],
+            "--check missing.json: no such file, nor a shipped reference (acrobot_pg, ",
+        ),
         (["--envs", "CartPole-v1", "--algos", "a2c", "--seeds", "0"], "--seeds must be >= 1 (got 0)"),
     ],
 )
@@ -346,6 +349,19 @@ def test_usage_errors(args: list[str], message: str, tmp_path: Path, capsys: pyt
         main(PROG, [*args, "--out", str(tmp_path)])
     assert message in capsys.readouterr().err
     assert not (tmp_path / "runs").exists()
+
+
+def test_shipped_references() -> None:
+    """``--check NAME`` reads a stored reference of benchmarks/reference, shipped as package data; a path wins."""
+    from sb3_course.compare.references import reference_file, shipped_references
+
+    stored = sorted(path.stem for path in (Path(__file__).parents[1] / "benchmarks" / "reference").glob("*.json"))
+    assert sorted(shipped_references()) == stored and "cartpole_pg" in stored
+    for value in ("cartpole_pg", "cartpole_pg.json"):
+        reference = reference_file(value)
+        assert reference is not None and json.loads(reference.read_text())["summary"]["envs"]["CartPole-v1"]
+    assert reference_file("nope") is None
+    assert reference_file(__file__) == Path(__file__)
 
 
 def test_step_progress(tmp_path: Path) -> None:

@@ -145,9 +145,9 @@ ADAPTATIONS = [
         "sb3-course compare --from-logs logs",
         replace=(
             (
-                "compare ... --check benchmarks/",
+                "compare ... --check cartpole_pg",
                 "compare --envs CartPole-v1 Acrobot-v1 --algos reinforce a2c ppo --seeds 10 "
-                "-n 50000 --eval-freq 5000 --eval-episodes 10 --jobs 2 --out logs/compare --check {repo}/benchmarks/",
+                "-n 50000 --eval-freq 5000 --eval-episodes 10 --jobs 2 --out logs/compare --check cartpole_pg",
             ),
         ),
         expect={"--check": (1, "below the reference's 95% CI")},

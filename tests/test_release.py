@@ -28,6 +28,8 @@ DATA = [
     *(f"sb3_course/hyperparams/{path.name}" for path in sorted((REPO / "hyperparams").glob("*.yml"))),
     "sb3_course/py.typed",
     "sb3_course/compare/random_scores.json",
+    # the stored reference comparisons, for compare --check NAME (through the link sb3_course/compare/references)
+    *(f"sb3_course/compare/references/{path.name}" for path in sorted((REPO / "benchmarks" / "reference").glob("*.json"))),
 ]
 
 

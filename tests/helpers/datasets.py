@@ -8,9 +8,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from helpers.networks import FlattenBatchNormDropoutExtractor
 from stable_baselines3.common.buffers import ReplayBuffer
 
+from helpers.networks import FlattenBatchNormDropoutExtractor
 from sb3_course import FQI
 
 OBS_SPACE_2D = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)

@@ -59,7 +59,11 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     parser.add_argument("--ray-address", default=None, help="Ray cluster to use (default: a local Ray runtime)")
     parser.add_argument("--out", default="logs/compare", help="output folder (its runs/ are reused when resuming)")
     parser.add_argument("--from-logs", nargs="+", metavar="DIR", help="report on existing zoo log folders, no training")
-    parser.add_argument("--check", metavar="REFERENCE.json", help="fail if an IQM falls below the reference's CI")
+    parser.add_argument(
+        "--check",
+        metavar="REFERENCE",
+        help="fail if an IQM falls below the reference's CI (a compare.json, or a shipped reference: cartpole_pg, ...)",
+    )
     # (defaults None: compare.stats' REPS and SEED, set after parsing, its modules import SB3 and rliable)
     parser.add_argument("--bootstrap-reps", type=int, default=None, help="bootstrap replications of the CIs")
     parser.add_argument("--bootstrap-seed", type=int, default=None, help="seed of the bootstrap")
@@ -230,9 +234,14 @@ def run(prog: str, argv: list[str]) -> None:
         parser.error(f"compare sets {', '.join(own)} itself: use --algos, --envs, --seeds/--seed-list, --out")
     if logged and extra:
         parser.error(f"--from-logs trains nothing, so it takes no sb3-course train arguments: {shlex.join(extra)}")
-    if args.check is not None and not Path(args.check).is_file():
-        parser.error(f"--check {args.check}: no such file")
-    reference = None if args.check is None else json.loads(Path(args.check).read_text())
+    reference = None
+    if args.check is not None:
+        from sb3_course.compare.references import reference_file, shipped_references
+
+        reference_path = reference_file(args.check)
+        if reference_path is None:
+            parser.error(f"--check {args.check}: no such file, nor a shipped reference ({', '.join(shipped_references())})")
+        reference = json.loads(reference_path.read_text())
     failures: list[dict[str, Any]] = []
     if logged:
         results = _logged_results(parser, args)
