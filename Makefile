@@ -27,7 +27,7 @@ train: $(VENV)/.installed
 # the whole check: lint, format, types, the docs site, then the suite (CI runs exactly this); tests/test_docs.py
 # opens the site just built in headless Chromium
 test: lint type docs chromium
-	SB3_COURSE_DOCS_HTML=docs/_build/html $(BIN)/python -m pytest -n 2 tests
+	SB3_COURSE_DOCS_HTML=docs/_build/html $(BIN)/python -m pytest -n 2 --durations=20 tests
 
 # the docs site (docs/conf.py) into docs/_build/html, nitpicky with warnings as errors (an internal reference that
 # does not resolve fails it), then the link check of its internal links (external ones are not checked: no network)

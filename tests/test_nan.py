@@ -128,7 +128,7 @@ def test_finite_losses(algo, options, env_id):
     values = model.logger.name_to_value
     names = list(LOSS_KEYS[algo]) if algo not in TABULAR else []
     if algo is REINFORCE:
-        names += ["train/baseline", "train/grad_var"] + (["train/value_loss"] if options["baseline"] == "value" else [])
+        names += ["train/baseline"] + (["train/value_loss"] if options["baseline"] == "value" else [])
     for name in names:
         assert name in values, name
         assert np.isfinite(values[name]), (name, values[name])

@@ -213,10 +213,10 @@ def shrink_python(source: str) -> str:
     return source
 
 
-def shrink_command(command: str) -> str:
+def shrink_command(command: str, n_steps: int = 500) -> str:
     """
-    A README command with the budgets of a test: ``-n`` at most 500 (and ``train`` without ``-n`` gets it), a few
-    trials, one seed, evaluations every 250 steps of 2 episodes, compare on its first env; the ``[--optional
+    A README command with the budgets of a test: ``-n`` at most 500 (and ``train`` without ``-n`` gets ``n_steps``), a
+    few trials, one seed, evaluations every 250 steps of 2 episodes, compare on its first env; the ``[--optional
     arguments]`` are passed.
     """
     command = re.sub(r"\[(--[^\]]*)\]", r"\1", command)
@@ -224,7 +224,7 @@ def shrink_command(command: str) -> str:
         command = shrink(command)
     trains = re.match(r"sb3-course (train|compare)\b", command) and "--from-logs" not in command
     if trains and not re.search(r"(?<!\S)-n ", command) and "--resume" not in command:  # resumed: the steps left
-        command += " -n 500"
+        command += f" -n {n_steps}"
     if trains and "-optimize" not in command and "--eval-freq" not in command:
         command += " --eval-freq 250 --eval-episodes 2"  # the plots and reports read the evaluations of every run
     if command.startswith("sb3-course compare") and "--bootstrap-reps" not in command:
@@ -354,7 +354,9 @@ def run_shell(example: Example) -> None:
             skipped += reasons
             continue
         ran += 1
-        text = command.text if command.output else shrink_command(command.text)  # shown with its output: as it is
+        # shown with its output: as it is; to be interrupted: a budget long enough that it still trains when Ctrl-C
+        # comes (its first episode done), on a loaded machine too (500 steps could end in between)
+        text = command.text if command.output else shrink_command(command.text, 5000 if command.interrupt else 500)
         where = f"README.md line {command.line}: {text}"
         if command.background:
             # its output to a file: a pipe read only at the end would fill and stall it (and its shared study)

@@ -22,7 +22,7 @@ from stable_baselines3.common.utils import LinearSchedule
 from sb3_course import FQI, REINFORCE
 from sb3_course.fqi.policies import CEMQPolicy, FQIPolicy
 
-REINFORCE_LOSS_KEYS = ("train/policy_loss", "train/entropy", "train/baseline", "train/grad_norm", "train/grad_var")
+REINFORCE_LOSS_KEYS = ("train/policy_loss", "train/entropy", "train/baseline", "train/grad_norm")
 FQI_ENVS = {
     "discrete": lambda: gym.make("CartPole-v1"),
     "box": lambda: gym.make("Pendulum-v1", max_episode_steps=50),

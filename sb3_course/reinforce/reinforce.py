@@ -56,6 +56,9 @@ class REINFORCE(SavesRandomState, OnPolicyAlgorithm):
     :param normalize_advantage: Normalize the advantages over the batch (zero mean, unit std)
     :param ent_coef: Entropy coefficient of the loss
     :param max_grad_norm: Maximum norm of the policy gradient (clipping); ``None``: no clipping
+    :param log_grad_var: Log ``train/grad_var``, the variance of the gradient estimator over the batch's episodes.
+        Off by default: its batched backward pass (one per episode of the batch) took a quarter of the run's time on
+        CartPole-v1 (docs/benchmarks.md, "REINFORCE's costs"); it changes nothing else
     :param max_unfinished_steps: Most steps an episode may run in one env without ending: REINFORCE learns from
         finished episodes only, so an env that never ends one stops training with a ValueError (give it a time limit)
     :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
@@ -94,6 +97,7 @@ class REINFORCE(SavesRandomState, OnPolicyAlgorithm):
         normalize_advantage: bool = False,
         ent_coef: float = 0.0,
         max_grad_norm: float | None = None,
+        log_grad_var: bool = False,
         max_unfinished_steps: int = 100_000,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -132,6 +136,7 @@ class REINFORCE(SavesRandomState, OnPolicyAlgorithm):
         self.n_value_epochs = n_value_epochs
         self.value_batch_size = value_batch_size
         self.normalize_advantage = normalize_advantage
+        self.log_grad_var = log_grad_var
         self.max_unfinished_steps = max_unfinished_steps
         # moving-average baseline b (``baseline="mean"``), saved with the model
         self.mean_baseline: float | None = None
@@ -149,6 +154,7 @@ class REINFORCE(SavesRandomState, OnPolicyAlgorithm):
         require_int(self, "n_value_epochs", 1)
         require_int(self, "value_batch_size", 1, allow_none=True)
         require_bool(self, "normalize_advantage")
+        require_bool(self, "log_grad_var")
         require_float(self, "ent_coef")
         require_float(self, "max_grad_norm", 0.0, low_open=True, allow_none=True, allow_inf=True)
         require_lr(self, "learning_rate")
@@ -250,8 +256,11 @@ class REINFORCE(SavesRandomState, OnPolicyAlgorithm):
         loss = policy_loss - self.ent_coef * entropy_mean
         finite.check_value(loss.item(), "loss", f"num_timesteps={self.num_timesteps}")  # before the step changes anything
 
-        grad_var = gradient_variance(
-            log_prob, batch.advantages, batch.episode_index, len(episodes), self.policy.actor_parameters()
+        # (before loss.backward() frees the graph)
+        grad_var = (
+            gradient_variance(log_prob, batch.advantages, batch.episode_index, len(episodes), self.policy.actor_parameters())
+            if self.log_grad_var
+            else None
         )
         self.policy.optimizer.zero_grad()
         loss.backward()
@@ -272,7 +281,8 @@ class REINFORCE(SavesRandomState, OnPolicyAlgorithm):
         self.logger.record("train/entropy", entropy_mean.item())
         self.logger.record("train/baseline", batch.baselines.mean().item())
         self.logger.record("train/grad_norm", grad_norm.item())
-        self.logger.record("train/grad_var", grad_var)
+        if grad_var is not None:
+            self.logger.record("train/grad_var", grad_var)
 
     def make_batch(self, episodes: list[Episode]) -> EpisodeBatch:
         """
