@@ -24,6 +24,7 @@ import torch as th
 
 from sb3_course import REINFORCE
 from sb3_course.common.episodes import Episode
+from sb3_course.reinforce.batch import gradient_variance
 
 SETTINGS = [(rtg, baseline) for rtg in (False, True) for baseline in ("none", "mean", "value")]
 
@@ -41,7 +42,9 @@ def gradient_estimate(
     model.mean_baseline = mean_baselines[model.reward_to_go]
     batch = model.make_batch(episodes)
     log_prob, _ = model.policy.evaluate_actions(batch.observations, batch.actions)
-    grad_var = model._gradient_variance(log_prob, batch.advantages, batch.episode_index, len(episodes))
+    grad_var = gradient_variance(
+        log_prob, batch.advantages, batch.episode_index, len(episodes), model.policy.actor_parameters()
+    )
     objective = (log_prob * batch.advantages).sum() / len(episodes)
     grads = th.autograd.grad(objective, model.policy.actor_parameters())
     return th.cat([grad.flatten() for grad in grads]).numpy(), grad_var
