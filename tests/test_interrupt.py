@@ -17,7 +17,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from helpers.algos import MODEL_LIST, TABULAR, make_model, tabular_model
-from helpers.launcher import PYTHON_M, headless_env
+from helpers.launcher import PYTHON_M, headless_env, sigint_by_default
 from stable_baselines3 import PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
@@ -45,11 +45,6 @@ def python_sigint() -> Any:
     saved = signal.signal(signal.SIGINT, signal.default_int_handler)
     yield
     signal.signal(signal.SIGINT, saved)
-
-
-def _sigint_by_default() -> None:
-    # in the child, before Python starts: a SIGINT ignored by the test run's parents would be ignored there too
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 @pytest.fixture(autouse=True)
@@ -255,7 +250,7 @@ def _start(algo: str, root: Path, flags: list[str], params: list[str]) -> subpro
                *flags, "-params", *params, _recorders(f"{algo}/first-v0", f"{algo}/second-v0")]  # fmt: skip
     env = headless_env(MINARI_DATASETS_PATH=str(root / "minari"), PYTHONUNBUFFERED="1")
     return subprocess.Popen(
-        command, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, preexec_fn=_sigint_by_default
+        command, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, preexec_fn=sigint_by_default
     )
 
 

@@ -27,6 +27,7 @@ import numpy as np
 import pytest
 import yaml
 from gymnasium import spaces
+from helpers.launcher import sigint_by_default
 from sybil import Example, Sybil
 from sybil.parsers.markdown import CodeBlockParser
 
@@ -328,7 +329,13 @@ def _interrupted(command: str, folder: Path, env: dict[str, str]) -> subprocess.
     log = folder / "interrupted.out"
     with open(log, "w") as out:
         process = subprocess.Popen(
-            ["bash", "-c", command], cwd=folder, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True
+            ["bash", "-c", command],
+            cwd=folder,
+            env=env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+            preexec_fn=sigint_by_default,  # a Ctrl-C must reach it, though a `make test &` ignores SIGINT
         )
     deadline = time.monotonic() + 120
     while process.poll() is None and time.monotonic() < deadline:

@@ -2,6 +2,7 @@
 
 import contextlib
 import os
+import signal
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -51,3 +52,11 @@ def chdir(folder: Path) -> Iterator[None]:
         yield
     finally:
         os.chdir(previous)
+
+
+def sigint_by_default() -> None:
+    """
+    A ``preexec_fn``: in the child, before Python starts, SIGINT back to its default, so that a Ctrl-C (SIGINT) sent
+    to it raises KeyboardInterrupt even when the test run inherited SIGINT ignored (started by ``make test &``).
+    """
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
