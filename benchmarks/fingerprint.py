@@ -26,84 +26,16 @@ from typing import Any
 import numpy as np
 import torch as th
 
+# each run's `train` arguments (besides --seed 3, -f and --num-threads 1)
 RUNS = {
-    "reinforce_cartpole": [
-        "--algo",
-        "reinforce",
-        "--env",
-        "CartPole-v1",
-        "-n",
-        "4000",
-        "--eval-freq",
-        "1000",
-        "--eval-episodes",
-        "3",
-    ],
-    "reinforce_pendulum": [
-        "--algo",
-        "reinforce",
-        "--env",
-        "Pendulum-v1",
-        "-n",
-        "2000",
-        "--eval-freq",
-        "1000",
-        "--eval-episodes",
-        "2",
-    ],
-    "fqi_cartpole": ["--algo", "fqi", "--env", "CartPole-v1", "-n", "3000", "--eval-freq", "1500", "--eval-episodes", "3"],
-    "fqi_pendulum": [
-        "--algo",
-        "fqi",
-        "--env",
-        "Pendulum-v1",
-        "-n",
-        "1200",
-        "--eval-freq",
-        "600",
-        "--eval-episodes",
-        "1",
-        "-params",
-        "train_freq:600",
-        "gradient_steps:20",
-        "n_iterations:2",
-    ],
-    "qlearning_frozenlake": [
-        "--algo",
-        "qlearning",
-        "--env",
-        "FrozenLake-v1",
-        "-n",
-        "6000",
-        "--eval-freq",
-        "2000",
-        "--eval-episodes",
-        "5",
-    ],
-    "sarsa_cliff": [
-        "--algo",
-        "sarsa",
-        "--env",
-        "CliffWalking-v1",
-        "-n",
-        "6000",
-        "--eval-freq",
-        "2000",
-        "--eval-episodes",
-        "2",
-    ],
-    "esarsa_grid": [
-        "--algo",
-        "expected_sarsa",
-        "--env",
-        "GridWorld-v0",
-        "-n",
-        "6000",
-        "--eval-freq",
-        "2000",
-        "--eval-episodes",
-        "2",
-    ],
+    "reinforce_cartpole": "--algo reinforce --env CartPole-v1 -n 4000 --eval-freq 1000 --eval-episodes 3",
+    "reinforce_pendulum": "--algo reinforce --env Pendulum-v1 -n 2000 --eval-freq 1000 --eval-episodes 2",
+    "fqi_cartpole": "--algo fqi --env CartPole-v1 -n 3000 --eval-freq 1500 --eval-episodes 3",
+    "fqi_pendulum": "--algo fqi --env Pendulum-v1 -n 1200 --eval-freq 600 --eval-episodes 1 "
+    "-params train_freq:600 gradient_steps:20 n_iterations:2",
+    "qlearning_frozenlake": "--algo qlearning --env FrozenLake-v1 -n 6000 --eval-freq 2000 --eval-episodes 5",
+    "sarsa_cliff": "--algo sarsa --env CliffWalking-v1 -n 6000 --eval-freq 2000 --eval-episodes 2",
+    "esarsa_grid": "--algo expected_sarsa --env GridWorld-v0 -n 6000 --eval-freq 2000 --eval-episodes 2",
 }
 # fields of a zip's data that hold wall-clock time
 CLOCK_FIELDS = ("start_time", "ep_info_buffer")
@@ -151,7 +83,19 @@ def fingerprint(out: Path) -> dict[str, dict[str, Any]]:
     env = dict(os.environ, OMP_NUM_THREADS="1")
     for name, args in RUNS.items():
         folder = out / name
-        command = [sys.executable, "-m", "sb3_course", "train", *args, "--seed", "3", "-f", str(folder), "--num-threads", "1"]
+        command = [
+            sys.executable,
+            "-m",
+            "sb3_course",
+            "train",
+            *args.split(),
+            "--seed",
+            "3",
+            "-f",
+            str(folder),
+            "--num-threads",
+            "1",
+        ]
         proc = subprocess.run(command, env=env, capture_output=True, text=True, cwd=out, check=False)
         entry: dict[str, Any] = {"rc": proc.returncode}
         for evaluations in folder.rglob("evaluations.npz"):
