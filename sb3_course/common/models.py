@@ -64,8 +64,10 @@ def load_collection_model(spec: str | Path, device: th.device | str = "cpu", tru
         # a class name of the packages, else an installed plugin's --algo name
         found_class = candidates.get(algo_name.lower()) or installed_algorithm(algo_name)
         if found_class is None:
-            raise ValueError(f"Unknown algorithm {algo_name!r} in collection_policy; known: {', '.join(sorted(candidates))} "
-                             "and the installed plugins' names")  # fmt: skip
+            raise ValueError(
+                f"Unknown algorithm {algo_name!r} in collection_policy; known: {', '.join(sorted(candidates))} "
+                "and the installed plugins' names"
+            )
         algo_class = found_class
     else:
         entry = read_data(path).get("policy_class")

@@ -80,8 +80,10 @@ class AlgorithmPlugin:
         package, colon, relative = str(self.hyperparams).partition(":")
         package_data = colon and relative and all(part.isidentifier() for part in package.split("."))
         if isinstance(self.hyperparams, str) and not package_data:
-            raise TypeError(f"AlgorithmPlugin(hyperparams={self.hyperparams!r}): expected 'package:relative/path.yml' "
-                            "(package data) or a pathlib.Path")  # fmt: skip
+            raise TypeError(
+                f"AlgorithmPlugin(hyperparams={self.hyperparams!r}): expected 'package:relative/path.yml' "
+                "(package data) or a pathlib.Path"
+            )
         for name in ("sampler", "converter"):
             value = getattr(self, name)
             if not (value is None or callable(value) or (isinstance(value, str) and _is_object_path(value))):

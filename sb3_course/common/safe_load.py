@@ -114,8 +114,12 @@ def named_class(path: Path, key: str, text: str) -> type:
         for cls in plugin_layers():
             if (cls.__module__, cls.__qualname__) == (module_name, name):
                 return cls
-    raise refuse(path, key, f"names {text[:80]!r}, not an allowed class (torch layers and optimizers, SB3 extractors, "
-                            "the layers of the installed plugins)")  # fmt: skip
+    raise refuse(
+        path,
+        key,
+        f"names {text[:80]!r}, not an allowed class (torch layers and optimizers, SB3 extractors, "
+        "the layers of the installed plugins)",
+    )
 
 
 def plugin_layers() -> list[type]:
@@ -184,8 +188,10 @@ def _classes(
         # else an installed plugin's --algo name
         found_class = by_name.get(algo.lower().replace("_", "")) or installed_algorithm(algo)
         if found_class is None:
-            raise ValueError(f"Unknown algorithm {algo!r}: expected one of {', '.join(sorted(known))}, an installed "
-                             "plugin's name or a class")  # fmt: skip
+            raise ValueError(
+                f"Unknown algorithm {algo!r}: expected one of {', '.join(sorted(known))}, an installed "
+                "plugin's name or a class"
+            )
         algo = found_class
     candidates = [algo] if algo is not None else list(known.values())
     entry = given.get("policy_class", data.get("policy_class"))

@@ -26,10 +26,19 @@ from sb3_course.launcher.zoo import patched
 # constructor (read_hyperparameters, _preprocess_hyperparams, _preprocess_normalization, _preprocess_action_noise).
 # ``normalize_kwargs`` is not one: the zoo builds it from ``normalize``, and in a yml it would reach the constructor.
 ZOO_KEYS: dict[str, str | None] = {
-    "n_timesteps": "a number", "policy": None, "n_envs": "an integer", "normalize": None, "frame_stack": "an integer",
-    "env_wrapper": None, "vec_env_wrapper": None, "callback": None, "monitor_kwargs": None, "env_kwargs": None,
-    "noise_type": None, "noise_std": "a number",
-}  # fmt: skip
+    "n_timesteps": "a number",
+    "policy": None,
+    "n_envs": "an integer",
+    "normalize": None,
+    "frame_stack": "an integer",
+    "env_wrapper": None,
+    "vec_env_wrapper": None,
+    "callback": None,
+    "monitor_kwargs": None,
+    "env_kwargs": None,
+    "noise_type": None,
+    "noise_std": "a number",
+}
 # constructor parameters that the zoo passes itself, from these options
 LAUNCHER_SET = {"env": "--env", "seed": "--seed", "verbose": "--verbose", "device": "--device", "tensorboard_log": "-tb"}
 NOT_KEYS = ("self", "policy", "_init_setup_model", *LAUNCHER_SET)
@@ -76,18 +85,22 @@ VALUE_RANGES: dict[str, tuple[str, Callable[[Any], bool]]] = {
     "exploration_fraction": _UNIT,
     "exploration_initial_eps": _UNIT,
     "exploration_final_eps": _UNIT,
-    "learning_rate": ("a finite number > 0 or a schedule 'lin_<initial value > 0>'",
-                      lambda value: _is_number(value) and value > 0),
+    "learning_rate": (
+        "a finite number > 0 or a schedule 'lin_<initial value > 0>'",
+        lambda value: _is_number(value) and value > 0,
+    ),
     "n_steps": _POSITIVE_INTEGER,
     "batch_size": _POSITIVE_INTEGER,
     "buffer_size": _POSITIVE_INTEGER,
     "n_epochs": _POSITIVE_INTEGER,
     "target_update_interval": _POSITIVE_INTEGER,
     "learning_starts": ("an integer >= 0", lambda value: _is_integer(value) and value >= 0),
-    "gradient_steps": ("an integer >= 1, or -1 (as many as the steps collected)",
-                       lambda value: _is_integer(value) and (value >= 1 or value == -1)),
+    "gradient_steps": (
+        "an integer >= 1, or -1 (as many as the steps collected)",
+        lambda value: _is_integer(value) and (value >= 1 or value == -1),
+    ),
     "train_freq": ("an integer >= 1 or a pair [N >= 1, 'step' or 'episode']", _is_train_freq),
-}  # fmt: skip
+}
 # the zoo's action noise: a noise_type containing one of these (rl_zoo3's _preprocess_action_noise)
 NOISE_TYPES = ("normal", "ornstein-uhlenbeck")
 # the keys of net_arch as a dict: the actor's, the critic's of on-policy and off-policy algorithms
@@ -134,8 +147,10 @@ def _annotations(algo_class: type) -> dict[str, Any]:
 def _unknown_keys(algo: str, algo_class: type, hyperparams: dict[str, Any], origin: Callable[[str], str]) -> None:
     for key in hyperparams:
         if key in LAUNCHER_SET:
-            raise ValueError(f"Invalid hyperparameter {key!r} (from {origin(key)}): sb3-course train sets it from "
-                             f"its option {LAUNCHER_SET[key]}")  # fmt: skip
+            raise ValueError(
+                f"Invalid hyperparameter {key!r} (from {origin(key)}): sb3-course train sets it from "
+                f"its option {LAUNCHER_SET[key]}"
+            )
     parameters = inspect.signature(algo_class).parameters.values()
     if any(parameter.kind is inspect.Parameter.VAR_KEYWORD for parameter in parameters):
         return  # takes any keyword
@@ -174,8 +189,10 @@ def _check_imported(key: str, value: Any, where: str) -> None:
         if not any(parameter.kind is inspect.Parameter.VAR_KEYWORD for parameter in parameters.values()):
             unknown = sorted(set(kwargs) - set(parameters))
             if unknown:
-                raise ValueError(f"Invalid {key} {name!r} (from {where}): unknown argument(s) "
-                                 f"{', '.join(map(repr, unknown))}; {cls.__name__} takes {', '.join(parameters)}")  # fmt: skip
+                raise ValueError(
+                    f"Invalid {key} {name!r} (from {where}): unknown argument(s) "
+                    f"{', '.join(map(repr, unknown))}; {cls.__name__} takes {', '.join(parameters)}"
+                )
 
 
 def check_hyperparameters(algo: str, algo_class: type, hyperparams: dict[str, Any], origin: Callable[[str], str]) -> None:
@@ -200,8 +217,10 @@ def check_hyperparameters(algo: str, algo_class: type, hyperparams: dict[str, An
         _check_value(key, value, kind, origin(key))
     noise_type = hyperparams.get("noise_type")
     if noise_type is not None and (not isinstance(noise_type, str) or not any(name in noise_type for name in NOISE_TYPES)):
-        raise ValueError(f"Invalid noise_type={noise_type!r} (from {origin('noise_type')}): expected None or "
-                         f"{' or '.join(map(repr, NOISE_TYPES))}")  # fmt: skip
+        raise ValueError(
+            f"Invalid noise_type={noise_type!r} (from {origin('noise_type')}): expected None or "
+            f"{' or '.join(map(repr, NOISE_TYPES))}"
+        )
     if noise_type is not None and "noise_std" not in hyperparams:
         raise ValueError(f"Missing hyperparameter 'noise_std' for noise_type={noise_type!r} (from {origin('noise_type')})")
     if "policy_kwargs" in hyperparams:
@@ -256,15 +275,19 @@ def _check_policy_kwargs(algo: str, algo_class: type, hyperparams: dict[str, Any
     if policy_kwargs is None:
         return
     if not isinstance(policy_kwargs, dict) or not all(isinstance(name, str) for name in policy_kwargs):
-        raise ValueError(f"Invalid policy_kwargs={value!r} (from {where}): expected a dict of keyword arguments, "
-                         "e.g. dict(net_arch=[64, 64]), or a string of one")  # fmt: skip
+        raise ValueError(
+            f"Invalid policy_kwargs={value!r} (from {where}): expected a dict of keyword arguments, "
+            "e.g. dict(net_arch=[64, 64]), or a string of one"
+        )
     why = _net_arch_error(policy_kwargs.get("net_arch"))
     if why is not None:
         raise ValueError(f"Invalid policy_kwargs net_arch={policy_kwargs['net_arch']!r} (from {where}): {why}")
     activation_fn = policy_kwargs.get("activation_fn")
     if activation_fn is not None and not (isinstance(activation_fn, type) and issubclass(activation_fn, nn.Module)):
-        raise ValueError(f"Invalid policy_kwargs activation_fn={activation_fn!r} (from {where}): expected a torch "
-                         "module class, e.g. nn.ReLU")  # fmt: skip
+        raise ValueError(
+            f"Invalid policy_kwargs activation_fn={activation_fn!r} (from {where}): expected a torch "
+            "module class, e.g. nn.ReLU"
+        )
     policy = hyperparams.get("policy")
     if not isinstance(policy, str) or policy not in getattr(algo_class, "policy_aliases", {}):
         return  # a policy class of the user's: its keywords are its own
@@ -310,8 +333,10 @@ def _check_value(key: str, value: Any, kind: str | None, where: str) -> None:
             raise ValueError(f"Invalid {key}={value!r} (from {where}): expected {accepted}")
     if isinstance(value, str) and key in SCHEDULE_KEYS:
         if not _is_schedule(value):
-            raise ValueError(f"Invalid {key}={value!r} (from {where}): expected a number or a linear schedule "
-                             f"'lin_<initial value>', e.g. 'lin_0.001'{_string_number_hint(value)}")  # fmt: skip
+            raise ValueError(
+                f"Invalid {key}={value!r} (from {where}): expected a number or a linear schedule "
+                f"'lin_<initial value>', e.g. 'lin_0.001'{_string_number_hint(value)}"
+            )
         if key in VALUE_RANGES and not VALUE_RANGES[key][1](float(value.partition("_")[2])):
             raise ValueError(f"Invalid {key}={value!r} (from {where}): expected {VALUE_RANGES[key][0]}")
     elif isinstance(value, str) and kind is not None:
@@ -345,8 +370,10 @@ def conf_entry(config: str, env_id: str, is_atari: bool) -> str | None:
     :return: the entry the zoo will use (None for a conf that is not yml)
     """
     if not config.endswith((".yml", ".yaml", ".py")) and not importable(config):
-        raise ValueError(f"Invalid --conf-file {config!r}: neither a .yml / .py file nor a Python module that can be "
-                         "imported (a module is named as in an import, e.g. my_package.hyperparams)")  # fmt: skip
+        raise ValueError(
+            f"Invalid --conf-file {config!r}: neither a .yml / .py file nor a Python module that can be "
+            "imported (a module is named as in an import, e.g. my_package.hyperparams)"
+        )
     if not config.endswith((".yml", ".yaml")):
         return None
     if not Path(config).is_file():
@@ -358,16 +385,21 @@ def conf_entry(config: str, env_id: str, is_atari: bool) -> str | None:
         raise ValueError(f"Invalid --conf-file {config!r}: not YAML ({one_line(str(error))})") from error
     if not isinstance(content, dict) or not content:
         found = "it is empty" if not content else f"it holds a {type(content).__name__}"
-        raise ValueError(f"Invalid --conf-file {config!r}: {found}; expected a mapping of env ids (or 'default') to "
-                         "hyperparameters, e.g. {'CartPole-v1': {'policy': 'MlpPolicy', 'n_timesteps': 10000}}")  # fmt: skip
+        raise ValueError(
+            f"Invalid --conf-file {config!r}: {found}; expected a mapping of env ids (or 'default') to "
+            "hyperparameters, e.g. {'CartPole-v1': {'policy': 'MlpPolicy', 'n_timesteps': 10000}}"
+        )
     # the zoo's order: the env's own entry, Atari's, the default one
     entry = env_id if env_id in content else "atari" if is_atari else "default"
     if entry not in content:
-        raise ValueError(f"No entry for --env {env_id!r} (nor {entry!r}) in --conf-file {config!r}: its entries are "
-                         f"{', '.join(map(repr, content))}")  # fmt: skip
+        raise ValueError(
+            f"No entry for --env {env_id!r} (nor {entry!r}) in --conf-file {config!r}: its entries are "
+            f"{', '.join(map(repr, content))}"
+        )
     if not isinstance(content[entry], dict):
-        raise ValueError(f"Invalid --conf-file {config!r}: its entry {entry!r} is {content[entry]!r}, expected a mapping "
-                         "of hyperparameters")  # fmt: skip
+        raise ValueError(
+            f"Invalid --conf-file {config!r}: its entry {entry!r} is {content[entry]!r}, expected a mapping of hyperparameters"
+        )
     return entry
 
 

@@ -126,8 +126,13 @@ def one_line_usage_errors() -> Iterator[None]:
         yield
 
 
-def _store_dict(self: argparse.Action, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
-                option_string: str | None = None) -> None:  # fmt: skip
+def _store_dict(
+    self: argparse.Action,
+    parser: argparse.ArgumentParser,
+    namespace: argparse.Namespace,
+    values: Any,
+    option_string: str | None = None,
+) -> None:
     """``rl_zoo3.utils.StoreDict`` (``-params KEY:VALUE ...``), a usage error naming the argument when a value fails."""
     import rl_zoo3.utils
 

@@ -65,8 +65,10 @@ def check_trained_agent(algo: str | None, trained_agent: str | None) -> None:
     if not trained_agent:
         return
     if not trained_agent.endswith(".zip") or not Path(trained_agent).is_file():
-        raise ValueError(f"Invalid -i/--trained-agent {trained_agent!r}: expected an existing .zip file "
-                         f"({'no such file' if trained_agent.endswith('.zip') else 'not a .zip'})")  # fmt: skip
+        raise ValueError(
+            f"Invalid -i/--trained-agent {trained_agent!r}: expected an existing .zip file "
+            f"({'no such file' if trained_agent.endswith('.zip') else 'not a .zip'})"
+        )
     if algo in ALGOS:
         check_saved_by(trained_agent, algo, ALGOS[algo])
 
@@ -79,8 +81,9 @@ def check_dataset_id(dataset_id: str, option: str = "--dataset-id") -> None:
     if match is None or match.group("version") is None:
         # (Minari's own parse_dataset_id fails on a missing version with a TypeError)
         why = "its version -vN is missing" if match is not None else "not of that form (a namespace has 2+ characters)"
-        raise ValueError(f"Invalid {option} {dataset_id!r}: expected a Minari dataset id (namespace/)name-vN, "
-                         f"e.g. cartpole/dqn-v0; {why}")  # fmt: skip
+        raise ValueError(
+            f"Invalid {option} {dataset_id!r}: expected a Minari dataset id (namespace/)name-vN, e.g. cartpole/dqn-v0; {why}"
+        )
 
 
 @contextmanager

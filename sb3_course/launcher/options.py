@@ -31,8 +31,10 @@ ZOO_OPTIONS: dict[str, dict[str, tuple[str, Callable[[Any], bool]]]] = {
         "num_threads": _THREADS,
         "eval_episodes": ("an integer >= 1", _positive),
         "n_eval_envs": ("an integer >= 1", _positive),
-        "log_interval": ("an integer >= 1, -1 (the algorithm's default) or -2 (no logging)",
-                         lambda value: value >= 1 or value in (-1, -2)),
+        "log_interval": (
+            "an integer >= 1, -1 (the algorithm's default) or -2 (no logging)",
+            lambda value: value >= 1 or value in (-1, -2),
+        ),
         "n_trials": ("an integer >= 1", _positive),
         "max_total_trials": ("an integer >= 1", _positive),
         "n_jobs": ("an integer >= 1, or -1 for one per CPU", lambda value: value >= 1 or value == -1),
@@ -52,7 +54,7 @@ ZOO_OPTIONS: dict[str, dict[str, tuple[str, Callable[[Any], bool]]]] = {
         "n_envs": ("an integer >= 1", _positive),
         "exp_id": ("an integer >= -1 (0: the latest run, -1: the folder itself, N: run N)", lambda value: value >= -1),
     },
-}  # fmt: skip
+}
 
 
 def check_env_kwargs(env_id: str, env_kwargs: dict[str, Any], option: str) -> None:
@@ -79,8 +81,7 @@ def check_env_kwargs(env_id: str, env_kwargs: dict[str, Any], option: str) -> No
     if unknown:
         close = [match[0] for name in unknown if (match := get_close_matches(str(name), valid, 1))]
         hint = f"did you mean {' or '.join(map(repr, close))}? " if close else ""
-        raise ValueError(f"Invalid {option} {', '.join(map(repr, unknown))} for {env_id}: {hint}it takes "
-                         f"{', '.join(valid)}")  # fmt: skip
+        raise ValueError(f"Invalid {option} {', '.join(map(repr, unknown))} for {env_id}: {hint}it takes {', '.join(valid)}")
 
 
 def check_options(parser: argparse.ArgumentParser, args: argparse.Namespace, command: str) -> None:
@@ -105,8 +106,9 @@ def check_options(parser: argparse.ArgumentParser, args: argparse.Namespace, com
         try:
             th.device(device)
         except RuntimeError:
-            parser.error(f"argument --device: invalid value {device!r}: expected auto, cpu, cuda, cuda:N, mps or another "
-                         "torch device")  # fmt: skip
+            parser.error(
+                f"argument --device: invalid value {device!r}: expected auto, cpu, cuda, cuda:N, mps or another torch device"
+            )
     env_id = str(getattr(getattr(args, "env", None), "gym_id", getattr(args, "env", "")))
     for dest in ("env_kwargs", "eval_env_kwargs"):
         if getattr(args, dest, None):
@@ -121,8 +123,10 @@ def check_options(parser: argparse.ArgumentParser, args: argparse.Namespace, com
         parser.error("argument --track: needs Weights & Biases (pip install wandb)")
     auto_sampler = getattr(args, "optimize_hyperparameters", False) and getattr(args, "sampler", None) == "auto"
     if auto_sampler and importlib.util.find_spec("optunahub") is None:
-        parser.error("argument --sampler: 'auto' needs optunahub (pip install optunahub; it downloads OptunaHub's "
-                     "AutoSampler): or use tpe or random")  # fmt: skip
+        parser.error(
+            "argument --sampler: 'auto' needs optunahub (pip install optunahub; it downloads OptunaHub's "
+            "AutoSampler): or use tpe or random"
+        )
 
 
 @contextmanager

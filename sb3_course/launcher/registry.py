@@ -95,8 +95,10 @@ def clash(name: str) -> str | None:
     declared = entry_points().get(name, [])
     if declared and name in STOCK_ALGOS:
         zoo = f"{ZOO_DISTRIBUTION} {_version(ZOO_DISTRIBUTION)}"
-        return (f"plugin {name!r} ({describe(declared[0])}) has the name of a stock algorithm of {zoo}: "
-                f"{distribution(declared[0])} must give it another name")  # fmt: skip
+        return (
+            f"plugin {name!r} ({describe(declared[0])}) has the name of a stock algorithm of {zoo}: "
+            f"{distribution(declared[0])} must give it another name"
+        )
     if len(declared) > 1:
         both = " and ".join(f"{distribution(point)} ({point.name} = {point.value})" for point in declared)
         return f"plugin {name!r} is declared by {len(declared)} distributions, {both}: uninstall one of them"

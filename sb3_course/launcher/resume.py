@@ -142,8 +142,10 @@ def _steps_to_resume(manager: Any, model: Any) -> int:
         return int(manager.args.n_timesteps)
     planned = int(getattr(model, "_total_timesteps", 0))
     if planned <= model.num_timesteps:
-        raise ValueError(f"Invalid --resume of {manager.trained_agent!r}: it has done the {planned} steps it was trained "
-                         f"for (num_timesteps={model.num_timesteps}); expected -n N to train N more")  # fmt: skip
+        raise ValueError(
+            f"Invalid --resume of {manager.trained_agent!r}: it has done the {planned} steps it was trained "
+            f"for (num_timesteps={model.num_timesteps}); expected -n N to train N more"
+        )
     return planned - model.num_timesteps
 
 
@@ -157,8 +159,10 @@ def _resuming_load(zoo_load: Callable[..., Any]) -> Callable[..., Any]:
         if os.path.exists(os.path.join(self.save_path, "replay_buffer.pkl")):
             self.save_replay_buffer = True
         elif getattr(model, "replay_buffer", None) is not None:
-            warnings.warn(f"No replay_buffer.pkl beside {self.trained_agent}: the replay buffer starts empty "
-                          "(train with --save-replay-buffer to keep it)")  # fmt: skip
+            warnings.warn(
+                f"No replay_buffer.pkl beside {self.trained_agent}: the replay buffer starts empty "
+                "(train with --save-replay-buffer to keep it)"
+            )
         _continue_evaluations(self.callbacks)
         print(f"Resuming at num_timesteps={model.num_timesteps} for {self.n_timesteps} more steps, in {self.save_path}")
         return model

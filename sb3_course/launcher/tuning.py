@@ -171,8 +171,9 @@ def storage_url(storage: str) -> str:
             candidate = url.set(drivername=f"postgresql+{name}")
             if importable(candidate) is None:
                 return storage if name == driver else candidate.render_as_string(hide_password=False)
-        raise ValueError(f"Invalid --storage {shown!r}: no PostgreSQL driver is installed (psycopg 3 or psycopg2): "
-                         f"{POSTGRES_EXTRA}")  # fmt: skip
+        raise ValueError(
+            f"Invalid --storage {shown!r}: no PostgreSQL driver is installed (psycopg 3 or psycopg2): {POSTGRES_EXTRA}"
+        )
     try:
         url.get_dialect()
     except ArgumentError as error:  # NoSuchModuleError: not a database SQLAlchemy knows
@@ -181,12 +182,15 @@ def storage_url(storage: str) -> str:
         known = sqlalchemy.dialects.__all__
         close = get_close_matches(backend, known, 1)
         hint = f", did you mean {close[0]!r}?" if close else f" (SQLAlchemy's: {', '.join(known)})."
-        raise ValueError(f"Invalid --storage {shown!r}: unknown database {backend!r}{hint} "
-                         f"Expected {STORAGE_FORMS}") from error  # fmt: skip
+        raise ValueError(
+            f"Invalid --storage {shown!r}: unknown database {backend!r}{hint} Expected {STORAGE_FORMS}"
+        ) from error
     missing = importable(url)
     if missing is not None:
-        raise ValueError(f"Invalid --storage {shown!r}: its driver {url.get_dialect().driver} is not installed "
-                         f"({one_line(str(missing))}): install it, or use {STORAGE_FORMS}")  # fmt: skip
+        raise ValueError(
+            f"Invalid --storage {shown!r}: its driver {url.get_dialect().driver} is not installed "
+            f"({one_line(str(missing))}): install it, or use {STORAGE_FORMS}"
+        )
     return storage
 
 
@@ -287,14 +291,18 @@ class TuningExperimentManager(ExperimentManager):
         if self.storage is not None:
             self.storage = storage_url(self.storage)
         if self.optimize_hyperparameters and self.algo not in HYPERPARAMS_SAMPLER:
-            raise TuningOptionError(f"-optimize needs a search space: --algo {self.algo} has no Optuna sampler (a plugin "
-                                    "gives one as AlgorithmPlugin(sampler=...), see docs/plugins.md)")  # fmt: skip
+            raise TuningOptionError(
+                f"-optimize needs a search space: --algo {self.algo} has no Optuna sampler (a plugin "
+                "gives one as AlgorithmPlugin(sampler=...), see docs/plugins.md)"
+            )
         if self.trial_id is not None:
             if self.storage is None or self.study_name is None:
                 raise TuningOptionError("--trial-id needs --storage and --study-name: the study whose trial to train")
             if self.algo not in HYPERPARAMS_CONVERTER:
-                raise TuningOptionError(f"--trial-id needs --algo {self.algo}'s converter of a trial's parameters, which "
-                                        "it has not (a plugin gives one as AlgorithmPlugin(converter=...))")  # fmt: skip
+                raise TuningOptionError(
+                    f"--trial-id needs --algo {self.algo}'s converter of a trial's parameters, which "
+                    "it has not (a plugin gives one as AlgorithmPlugin(converter=...))"
+                )
             self.trial_id = _TrialNumber(self.trial_id)
         self.seeds_per_trial = seeds_per_trial
         if seeds_per_trial is not None and not self.optimize_hyperparameters:
@@ -322,8 +330,10 @@ class TuningExperimentManager(ExperimentManager):
         try:
             return super().load_trial(storage, study_name, trial_id, convert)
         except KeyError as error:  # converting the trial's parameters to --algo's hyperparameters
-            raise ValueError(f"Invalid --trial-id {trial_id}: its parameters lack {error} of --algo {self.algo}'s search "
-                             f"space (a study of another algorithm?)") from error  # fmt: skip
+            raise ValueError(
+                f"Invalid --trial-id {trial_id}: its parameters lack {error} of --algo {self.algo}'s search "
+                f"space (a study of another algorithm?)"
+            ) from error
 
     def _create_sampler(self, sampler_method: str) -> BaseSampler:
         if self.storage is None or sampler_method not in _SEEDED_SAMPLERS:

@@ -253,8 +253,17 @@ def _draw_cells(
             ax.text(col, row, letter, ha="center", va="center", fontsize=1.3 * size, fontweight="bold", color=color)
     if layout.start is not None and shown[layout.start]:
         row, col = layout.cell(layout.start)
-        ax.text(col - 0.45, row - 0.45, "S", ha="left", va="top", fontsize=0.8 * size, fontweight="bold",
-                color=colors[layout.start], gid=f"start:{layout.start}")  # fmt: skip
+        ax.text(
+            col - 0.45,
+            row - 0.45,
+            "S",
+            ha="left",
+            va="top",
+            fontsize=0.8 * size,
+            fontweight="bold",
+            color=colors[layout.start],
+            gid=f"start:{layout.start}",
+        )
 
 
 def _draw_arrows(ax: "Axes", layout: GridLayout, arrows: np.ndarray, shown: np.ndarray, colors: list[str]) -> None:
@@ -269,6 +278,20 @@ def _draw_arrows(ax: "Axes", layout: GridLayout, arrows: np.ndarray, shown: np.n
     if drawn:
         tails_x, tails_y, steps_x, steps_y, arrow_colors = zip(*drawn, strict=True)
         # angles and lengths in data units, rows growing downwards as the image's
-        ax.quiver(tails_x, tails_y, steps_x, steps_y, color=list(arrow_colors), angles="xy", scale_units="xy", scale=1.0,
-                  pivot="tail", units="xy", width=0.035, headwidth=3.0, headlength=3.0, headaxislength=2.6,
-                  gid="arrows")  # fmt: skip
+        ax.quiver(
+            tails_x,
+            tails_y,
+            steps_x,
+            steps_y,
+            color=list(arrow_colors),
+            angles="xy",
+            scale_units="xy",
+            scale=1.0,
+            pivot="tail",
+            units="xy",
+            width=0.035,
+            headwidth=3.0,
+            headlength=3.0,
+            headaxislength=2.6,
+            gid="arrows",
+        )

@@ -194,8 +194,10 @@ def _check_training_args(parser: argparse.ArgumentParser, args: argparse.Namespa
         for algo in args.algos:
             found = registry.algorithm(algo)
             if found is not None and found.plugin is not None and found.plugin.conf_file() is None:
-                parser.error(f"--algos {algo} ships no hyperparameters ({found.source}): compare trains each algorithm "
-                             "with its own (a plugin gives them as AlgorithmPlugin(hyperparams=...))")  # fmt: skip
+                parser.error(
+                    f"--algos {algo} ships no hyperparameters ({found.source}): compare trains each algorithm "
+                    "with its own (a plugin gives them as AlgorithmPlugin(hyperparams=...))"
+                )
 
 
 def run(prog: str, argv: list[str]) -> None:

@@ -40,8 +40,13 @@ def run(prog: str, argv: Sequence[str]) -> None:
     parser.add_argument("--gradient-steps", type=int, default=50)
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--learning-rate", type=float, default=1e-3)
-    parser.add_argument("--net-arch", type=int, nargs="*", default=None,
-                        help="hidden layers of the Q-network (default: FQE's, [64, 64] for Discrete actions)")  # fmt: skip
+    parser.add_argument(
+        "--net-arch",
+        type=int,
+        nargs="*",
+        default=None,
+        help="hidden layers of the Q-network (default: FQE's, [64, 64] for Discrete actions)",
+    )
     parser.add_argument("--deterministic", action="store_true", help="evaluate the greedy action, not the probabilities")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="auto")
@@ -67,10 +72,21 @@ def run(prog: str, argv: Sequence[str]) -> None:
     algo_class = ALGOS.get(registry.zoo_name(args.algo)) if args.algo else None
     for path in args.model:
         model = path if algo_class is None else safe_load(path, device=get_device(args.device), algo=algo_class)
-        fqe = FQE(model, args.dataset, gamma=args.gamma, n_iterations=args.n_iterations, gradient_steps=args.gradient_steps,
-                  batch_size=args.batch_size, learning_rate=args.learning_rate, net_arch=args.net_arch,
-                  deterministic=args.deterministic, algo=None if algo_class else args.algo,
-                  allow_pickle=args.allow_pickle, seed=args.seed, device=args.device)  # fmt: skip
+        fqe = FQE(
+            model,
+            args.dataset,
+            gamma=args.gamma,
+            n_iterations=args.n_iterations,
+            gradient_steps=args.gradient_steps,
+            batch_size=args.batch_size,
+            learning_rate=args.learning_rate,
+            net_arch=args.net_arch,
+            deterministic=args.deterministic,
+            algo=None if algo_class else args.algo,
+            allow_pickle=args.allow_pickle,
+            seed=args.seed,
+            device=args.device,
+        )
         estimates.append(fqe.fit())
         line = f"{path}: FQE {_interval(estimates[-1])} over {estimates[-1].n_episodes} initial states"
         if args.env is not None:

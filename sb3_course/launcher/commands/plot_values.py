@@ -44,12 +44,24 @@ def make_parser(prog: str) -> argparse.ArgumentParser:
         "number in each cell, the greedy actions as arrows (every one on ties), holes, cliffs and goals marked.",
     )
     parser.add_argument("--env", required=True, help="a grid env id, e.g. FrozenLake-v1, FrozenLake8x8-v1, CliffWalking-v1")
-    parser.add_argument("--env-kwargs", nargs="+", default=[], metavar="KEY:VALUE",
-                        help="keyword arguments of gym.make, the values Python literals (e.g. is_slippery:False)")  # fmt: skip
-    parser.add_argument("--model", help="a saved model (.zip) of the env: its table's greedy values and arrows "
-                        "(QLearning, SARSA, ExpectedSARSA; FQI or DQN trained on one-hot observations)")  # fmt: skip
-    parser.add_argument("--model-algo", metavar="NAME", help="the algorithm that saved --model, e.g. qlearning (default: "
-                        "the zoo's folder LOG/NAME/ENV_N/ of the zip, else found from the zip)")  # fmt: skip
+    parser.add_argument(
+        "--env-kwargs",
+        nargs="+",
+        default=[],
+        metavar="KEY:VALUE",
+        help="keyword arguments of gym.make, the values Python literals (e.g. is_slippery:False)",
+    )
+    parser.add_argument(
+        "--model",
+        help="a saved model (.zip) of the env: its table's greedy values and arrows "
+        "(QLearning, SARSA, ExpectedSARSA; FQI or DQN trained on one-hot observations)",
+    )
+    parser.add_argument(
+        "--model-algo",
+        metavar="NAME",
+        help="the algorithm that saved --model, e.g. qlearning (default: "
+        "the zoo's folder LOG/NAME/ENV_N/ of the zip, else found from the zip)",
+    )
     parser.add_argument("--algo", choices=ALGOS, help="solve the env exactly by this method (default: value-iteration)")
     parser.add_argument(
         "--gamma", type=float, help=f"discount of the exact solution (default: the model's, else {DEFAULT_GAMMA})"
@@ -286,7 +298,16 @@ def comparison_figure(layout: "GridLayout", learned: Any, exact: Any, learned_ti
     shown = [state for state in range(layout.n_states) if state not in layout.kinds]
     largest = float(np.abs(difference[shown]).max()) if shown else 0.0
     bound = largest if largest > 0 else 1.0
-    plot_values(layout, difference, ax=axes[2], title="learned - exact", cmap="coolwarm", vmin=-bound, vmax=bound,
-                label="difference", fontsize=size)  # fmt: skip
+    plot_values(
+        layout,
+        difference,
+        ax=axes[2],
+        title="learned - exact",
+        cmap="coolwarm",
+        vmin=-bound,
+        vmax=bound,
+        label="difference",
+        fontsize=size,
+    )
     figure.suptitle(f"{layout.name}: learned and exact values, largest |difference| {largest:.2f}")
     return figure

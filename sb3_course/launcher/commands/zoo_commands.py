@@ -122,8 +122,10 @@ def _with_default_conf(argv: list[str]) -> list[str]:
         return argv
     conf = found.plugin.conf_file()
     if conf is None:
-        raise ValueError(f"--algo {args.algo} ships no hyperparameters ({found.source}): give --conf-file FILE.yml, in the "
-                         "zoo's format, e.g. {'CartPole-v1': {'policy': 'MlpPolicy', 'n_timesteps': 10000}}")  # fmt: skip
+        raise ValueError(
+            f"--algo {args.algo} ships no hyperparameters ({found.source}): give --conf-file FILE.yml, in the "
+            "zoo's format, e.g. {'CartPole-v1': {'policy': 'MlpPolicy', 'n_timesteps': 10000}}"
+        )
     return ["--conf-file", str(conf), *argv]
 
 
@@ -186,8 +188,10 @@ def _with_allow_pickle(prog: str, argv: list[str]) -> list[str]:
     algo = _peek_args(argv).algo
     algorithm_class = _algorithm_class(algo)
     if algorithm_class is None or "allow_pickle" not in inspect.signature(algorithm_class).parameters:
-        usage_error(prog, f"argument --allow-pickle: --algo {algo} reads no .pkl dataset (no allow_pickle parameter; "
-                    "--algo fqi has one)")  # fmt: skip
+        usage_error(
+            prog,
+            f"argument --allow-pickle: --algo {algo} reads no .pkl dataset (no allow_pickle parameter; --algo fqi has one)",
+        )
     argv = [arg for arg in argv if arg != "--allow-pickle"]
     # after the last -params (the one argparse keeps), else a new one
     at = max((i + 1 for i, arg in enumerate(argv) if arg in ("-params", "--hyperparams")), default=None)
