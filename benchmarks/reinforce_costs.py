@@ -7,7 +7,7 @@ REINFORCE with its shipped CartPole-v1 hyperparameters (8 envs, as in ``benchmar
 ``learn(timesteps)``; each variant turns one thing off and nothing else, and the variants alternate within every
 repeat so that machine noise hits them alike:
 
-* ``all on``: the shipped code;
+* ``all on``: the shipped code with every diagnostic on (``log_grad_var=True``, the default until 2026-12-24);
 * ``no finite checks``: ``sb3_course.common.finite.ENABLED = False`` (the per-step observation / reward checks, the
   targets' and the losses' checks);
 * ``no grad_var``: ``log_grad_var=False`` (the per-update batched backward pass of ``train/grad_var``);
@@ -20,14 +20,12 @@ the share of the run's time it saves.
 
 import argparse
 import json
-import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
 import torch as th
-from stable_baselines3.common.env_util import make_vec_env
-from throughput import ENV_ID, shipped_hyperparameters
+from throughput import learn_fps
 
 from sb3_course import REINFORCE
 from sb3_course.common import finite
@@ -73,12 +71,7 @@ VARIANTS: dict[str, Callable[[], Any]] = {
 
 def measure(variant: str, timesteps: int, seed: int) -> float:
     with VARIANTS[variant]() as kwargs:
-        hyperparams = shipped_hyperparameters("reinforce")
-        env = make_vec_env(ENV_ID, n_envs=hyperparams.pop("n_envs"), seed=seed)
-        model = REINFORCE("MlpPolicy", env, seed=seed, device="cpu", **hyperparams, **kwargs)
-        start = time.perf_counter()
-        model.learn(timesteps)
-        return model.num_timesteps / (time.perf_counter() - start)
+        return learn_fps(REINFORCE, timesteps, seed, **{"log_grad_var": True, **kwargs})
 
 
 def main() -> None:

@@ -40,13 +40,18 @@ def shipped_hyperparameters(algo: str) -> dict[str, Any]:
     return hyperparams
 
 
-def measure(algo: str, timesteps: int, seed: int) -> float:
-    hyperparams = shipped_hyperparameters(algo)
+def learn_fps(algo_class: type, timesteps: int, seed: int, **kwargs: Any) -> float:
+    """:return: env steps per wall-clock second of ``learn(timesteps)``, with the shipped CartPole-v1 entry"""
+    hyperparams = shipped_hyperparameters("reinforce" if algo_class is REINFORCE else "a2c")
     env = make_vec_env(ENV_ID, n_envs=hyperparams.pop("n_envs"), seed=seed)
-    model = ALGOS[algo]("MlpPolicy", env, seed=seed, device="cpu", **hyperparams)
+    model = algo_class("MlpPolicy", env, seed=seed, device="cpu", **hyperparams, **kwargs)
     start = time.perf_counter()
     model.learn(timesteps)
     return model.num_timesteps / (time.perf_counter() - start)
+
+
+def measure(algo: str, timesteps: int, seed: int) -> float:
+    return learn_fps(ALGOS[algo], timesteps, seed)
 
 
 def main() -> None:
