@@ -190,6 +190,8 @@ TABLE: list[tuple[Callable[..., Any], str, Any, str]] = [
     (fqe, "seed", -3, "None or an integer in [0, 4294967295]"),
     (fqe, "net_arch", [0], "None or a list of integers >= 1"),
     (fqe, "deterministic", "no", "True or False"),
+    (fqe, "n_critics", 0, "an integer >= 1"),
+    (fqe, "n_critics", 1.5, "an integer >= 1"),
     # the callbacks
     (solved, "threshold", NAN, "None or a finite number"),
     (solved, "threshold", INF, "None or a finite number"),

@@ -283,24 +283,26 @@ def test_n_critics_targets_are_the_min(kind):
     """With n_critics=2 the targets maximise the min of the two Q-networks, and the fit regresses each on them."""
     if kind == "discrete":
         model = make_model(DISCRETE, policy_kwargs=dict(net_arch=[], n_critics=2))
-        set_layer(model.policy.q_net.q_net[0], W, B)
-        set_layer(model.policy.q_net.others[0].q_net[0], W_TARGET, B_TARGET)
+        set_layer(model.policy.q_net.q_net[0], W, B, member=0)
+        set_layer(model.policy.q_net.q_net[0], W_TARGET, B_TARGET, member=1)
         q_next = np.minimum(next_obs() @ W.T + B, next_obs() @ W_TARGET.T + B_TARGET)
         expected = rewards() + GAMMA * (1.0 - TERMINATED) * q_next.max(axis=1)
         # the check can fail: the max of either network alone differs on this data
         assert not np.allclose(expected, discrete_expected(False), atol=1e-3)
     else:
         model = make_model(BOX, policy_kwargs=dict(net_arch=[], cem_initial_std=3.0, cem_population=64, n_critics=2))
-        first, second = (critic[0] for critic in model.policy.q_net.q_networks)
-        set_layer(first, WC, BC)
-        set_layer(second, WC, BC - 1.0)  # the second critic is the lower one everywhere
+        set_layer(model.policy.q_net.qf[0], WC, BC, member=0)
+        set_layer(model.policy.q_net.qf[0], WC, BC - 1.0, member=1)  # the second critic is the lower one everywhere
         expected = box_expected(False) - GAMMA * (1.0 - TERMINATED)
     targets = model.compute_targets(model.transitions())
     np.testing.assert_allclose(targets.numpy(), expected, rtol=1e-5, atol=1e-5)
     before = state(model.policy.q_net)
     model.learn(3)
-    changed = {name.split(".")[0] for name, value in state(model.policy.q_net).items() if not th.equal(value, before[name])}
-    assert changed == ({"q_net", "others"} if kind == "discrete" else {"qf0", "qf1"})
+    after = state(model.policy.q_net)
+    assert set(after) == ({"q_net.0.weight", "q_net.0.bias"} if kind == "discrete" else {"qf.0.weight", "qf.0.bias"})
+    # each network of the ensemble (index 0 of every batched tensor: member 0) is regressed
+    changed = {(name, j) for name, value in after.items() for j in range(2) if not th.equal(value[j], before[name][j])}
+    assert changed == {(name, j) for name in after for j in range(2)}
 
 
 @pytest.mark.parametrize("kind", ["discrete", "box"])

@@ -470,7 +470,7 @@ def test_fqi_replay_buffer_round_trip(tmp_path, kind):
 
 @pytest.mark.parametrize("kind", ["discrete", "box"])
 def test_fqi_n_critics_round_trip(tmp_path, kind):
-    """Two Q-networks are saved and loaded as two: the same n_critics, every weight, the same greedy actions."""
+    """Two Q-networks are saved and loaded as two (batched): the same n_critics, every weight, the same greedy actions."""
     policy_kwargs = dict(net_arch=[16], n_critics=2)
     if kind == "box":
         policy_kwargs.update(cem_population=16, cem_iterations=2, cem_elite_frac=0.25)
@@ -480,7 +480,10 @@ def test_fqi_n_critics_round_trip(tmp_path, kind):
     loaded = FQI.load(tmp_path / "model.zip", device="cpu")
     assert loaded.policy.n_critics == 2
     saved, restored = model.policy.state_dict(), loaded.policy.state_dict()
-    assert saved.keys() == restored.keys() and len(saved) == 2 * len(fqi_model(kind).policy.state_dict())
+    single = fqi_model(kind).policy.state_dict()
+    # one batched tensor per layer: the keys of one network (Box: qf.* for qf0.*), each holding both networks
+    assert saved.keys() == restored.keys() and len(saved) == len(single)
+    assert all(value.shape[0] == 2 for name, value in saved.items() if "features_extractor" not in name)
     for name, value in saved.items():
         th.testing.assert_close(restored[name], value)
     obs = np.stack([model.observation_space.sample() for _ in range(8)])

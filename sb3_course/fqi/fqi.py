@@ -12,6 +12,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule, TrainFreq, TrainFrequencyUnit
 from stable_baselines3.common.utils import LinearSchedule, obs_as_tensor, polyak_update
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
@@ -36,7 +37,15 @@ from sb3_course.common.spaces import check_spaces
 from sb3_course.common.targets import TensorObs, frozen_targets
 from sb3_course.common.transitions import Transitions, check_last_added, check_loss, check_targets, sample_minibatches
 from sb3_course.fqi.collection import COLLECTION_POLICIES, is_collection_policy, load_collector, noisy_epsilon_greedy
-from sb3_course.fqi.policies import CONTINUOUS_POLICIES, CEMQPolicy, CnnPolicy, FQIPolicy, MlpPolicy, MultiInputPolicy
+from sb3_course.fqi.policies import (
+    CONTINUOUS_POLICIES,
+    CEMQPolicy,
+    CnnPolicy,
+    FQIPolicy,
+    MlpPolicy,
+    MultiInputPolicy,
+    upgrade_parameters,
+)
 from sb3_course.offline.datasets import check_dataset, load_dataset
 
 SelfFQI = TypeVar("SelfFQI", bound="FQI")
@@ -75,8 +84,8 @@ class FQI(SavesRandomState, OpensOnlyGivenFiles, OffPolicyAlgorithm):
     :param iterate_averaging: beta, the weight of the previous iterate in the new one: after each fit,
         ``Q_{k+1} = beta Q_k + (1 - beta) Q_phi`` (in parameter space, as SB3's Polyak update), a damped step that
         averages out the fit's noise; 0: plain FQI
-    :param target_batch_size: Number of transitions per chunk of the target pass (divided by the CEM population
-        for continuous actions)
+    :param target_batch_size: Number of transitions per chunk of the target pass (divided by ``n_critics``, and by
+        the CEM population for continuous actions: the activations of a chunk stay the size of one network's)
     :param collection_policy: ``"epsilon_greedy"`` (on the current Q), ``"random"``, a SB3 model or its ``.zip`` path
         (acting greedily, with the same epsilon)
     :param exploration_fraction: fraction of entire training period over which the exploration rate is reduced
@@ -247,6 +256,13 @@ class FQI(SavesRandomState, OpensOnlyGivenFiles, OffPolicyAlgorithm):
         # a saved collection model is loaded when collection starts (a model loaded only to act never needs it)
         self._collection_model: BaseAlgorithm | None = None
 
+    def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: th.device | str = "auto") -> None:
+        # a zip of 0.2.x holds several critics as separate networks: converted to the batched layout
+        params = load_path_or_dict
+        if not isinstance(params, dict):
+            _, params, _ = load_from_zip_file(load_path_or_dict, device=device, load_data=False)
+        super().set_parameters(upgrade_parameters(params, self.policy), exact_match, device)  # type: ignore[arg-type]
+
     def _load_dataset(self) -> ReplayBuffer:
         """:return: the offline dataset, read (unless only the zip this model was loaded from names it), checked finite"""
         self.require_given("dataset")
@@ -271,12 +287,13 @@ class FQI(SavesRandomState, OpensOnlyGivenFiles, OffPolicyAlgorithm):
         """
         :param data: the dataset
         :return: ``y_i = r_i + gamma (1 - terminated_i) max_a' Q(s'_i, a')`` of the current iterate for the whole
-            dataset (in chunks of ``target_batch_size``, divided by the CEM population for Box actions), shape
-            (len(data),), on the model's device
+            dataset (in chunks of ``target_batch_size`` divided by ``n_critics`` and, for Box actions, by the CEM
+            population), shape (len(data),), on the model's device
         """
-        chunk = self.target_batch_size
+        chunk = self.target_batch_size // self.policy.n_critics
         if isinstance(self.policy, CEMQPolicy):
-            chunk = max(1, chunk // int(self.policy.cem_kwargs["population"]))
+            chunk //= int(self.policy.cem_kwargs["population"])
+        chunk = max(1, chunk)
         self.policy.set_training_mode(False)
 
         def max_q(next_obs: TensorObs, rows: slice) -> th.Tensor:
@@ -293,6 +310,7 @@ class FQI(SavesRandomState, OpensOnlyGivenFiles, OffPolicyAlgorithm):
         loss_fn = F.smooth_l1_loss if self.loss == "huber" else F.mse_loss
         data = self.transitions()
         losses, q_means = [], []
+        parameters = list(self.policy.q_net.parameters())  # once, not a module walk per step
         for _ in range(1 if self.offline else self.n_iterations):
             # (1) y_i = r_i + gamma (1 - terminated_i) max_a' Q_k(s'_i, a'): once for the whole dataset, then frozen
             targets = self.compute_targets(data)
@@ -308,18 +326,21 @@ class FQI(SavesRandomState, OpensOnlyGivenFiles, OffPolicyAlgorithm):
             minibatches = sample_minibatches(data, targets, batch_size, gradient_steps, self._to_tensor)
             for obs, actions, target_q_values in minibatches:
                 current_q_values = self.policy.critic_values(obs, actions)  # (batch, n_critics): each regressed on y
-                loss = th.stack([loss_fn(q_values, target_q_values) for q_values in current_q_values.unbind(1)]).sum()
+                # the sum of the critics' losses, as one reduction: n_critics x the mean over (batch, n_critics)
+                loss = loss_fn(current_q_values, target_q_values.unsqueeze(1).expand_as(current_q_values))
+                loss = loss * current_q_values.shape[1]
                 self.policy.optimizer.zero_grad()
                 loss.backward()
-                th.nn.utils.clip_grad_norm_(self.policy.q_net.parameters(), self.max_grad_norm)
+                th.nn.utils.clip_grad_norm_(parameters, self.max_grad_norm)
                 self.policy.optimizer.step()
                 self._n_updates += 1
-                losses.append(loss.item())
-                q_means.append(current_q_values.mean().item())
+                # kept on the device: read once per iteration, not once per step
+                losses.append(loss.detach())
+                q_means.append(current_q_values.detach().mean())
                 continue_training = self._on_gradient_step(locals())  # offline: a timestep, the callback's step
                 if not continue_training:
                     break
-            check_loss(losses[-1], when)  # (a NaN loss makes every later one NaN)
+            check_loss(float(losses[-1]), when)  # (a NaN loss makes every later one NaN)
             if not continue_training:
                 break  # stopped within the iteration: it does not count
             if self.iterate_averaging > 0:
@@ -329,8 +350,8 @@ class FQI(SavesRandomState, OpensOnlyGivenFiles, OffPolicyAlgorithm):
             self.logger.record("train/target_mean", target_mean)
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/n_iterations", self._n_iterations)
-        self.logger.record("train/loss", float(np.mean(losses)))
-        self.logger.record("train/q_mean", float(np.mean(q_means)))
+        self.logger.record("train/loss", th.stack(losses).mean().item())
+        self.logger.record("train/q_mean", th.stack(q_means).mean().item())
 
     @closes_callbacks_on_error
     def learn(

@@ -20,27 +20,11 @@ from torch import nn
 
 from sb3_course.common.cem import cem_maximize, seeded_generator
 from sb3_course.common.checks import require_float, require_int
+from sb3_course.common.ensemble import EnsembleCritic, EnsembleQNetwork
 from sb3_course.common.obs import Observation
+from sb3_course.common.optim import fused_by_default
 from sb3_course.common.torch_layers import DQN2013CNN, cnn_extractor_kwargs
 from sb3_course.common.value_estimates import q_of_actions
-
-
-class MinQNetwork(QNetwork):
-    """
-    Several Q-networks, each with its own features extractor, regressed on the same targets; the Q-value is their
-    minimum (Maxmin Q-learning): the max in the targets then overestimates less, without slowing them down.
-    """
-
-    def __init__(self, net_args: list[dict[str, Any]]):
-        super().__init__(**net_args[0])
-        self.others = nn.ModuleList(QNetwork(**args) for args in net_args[1:])
-
-    def critics(self, obs: PyTorchObs) -> th.Tensor:
-        """:return: every Q-network's ``Q(s, .)``, shape (batch, n_critics, n_actions)"""
-        return th.stack([super().forward(obs), *(other(obs) for other in self.others)], dim=1)
-
-    def forward(self, obs: PyTorchObs) -> th.Tensor:
-        return self.critics(obs).min(dim=1).values
 
 
 class FQIPolicy(DQNPolicy):
@@ -54,12 +38,13 @@ class FQIPolicy(DQNPolicy):
     :param net_arch: Hidden layers of the Q-network (default ``[64, 64]``; ``[]`` after a CNN)
     :param activation_fn: Activation function
     :param n_critics: Number of Q-networks fitted to the same targets, the Q-value being their minimum
-        (:class:`MinQNetwork`); 1: one Q-network
+        (:class:`~sb3_course.common.ensemble.EnsembleQNetwork`, in one batched pass); 1: SB3's ``QNetwork``
     :param features_extractor_class: Features extractor
     :param features_extractor_kwargs: Keyword arguments of the features extractor
     :param normalize_images: Divide image observations by 255
     :param optimizer_class: Optimizer
-    :param optimizer_kwargs: Keyword arguments of the optimizer
+    :param optimizer_kwargs: Keyword arguments of the optimizer (``fused=True`` unless ``fused`` or ``foreach`` is
+        given, where the optimizer has a fused form)
     """
 
     def __init__(
@@ -92,14 +77,14 @@ class FQIPolicy(DQNPolicy):
             ),
             normalize_images=normalize_images,
             optimizer_class=optimizer_class,
-            optimizer_kwargs=optimizer_kwargs,
+            optimizer_kwargs=fused_by_default(optimizer_class, optimizer_kwargs),
         )
 
-    def make_q_net(self) -> QNetwork:
+    def make_q_net(self) -> QNetwork | EnsembleQNetwork:  # type: ignore[override]
         if self.n_critics == 1:
             return super().make_q_net()
         net_args = [self._update_features_extractor(self.net_args, features_extractor=None) for _ in range(self.n_critics)]
-        return MinQNetwork(net_args).to(self.device)
+        return EnsembleQNetwork(net_args).to(self.device)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         return {**super()._get_constructor_parameters(), "n_critics": self.n_critics}
@@ -114,10 +99,10 @@ class FQIPolicy(DQNPolicy):
 
     def critic_values(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
         """:return: every Q-network's ``Q_phi(s, a)``, the regression's outputs, shape (batch, n_critics)"""
-        if not isinstance(self.q_net, MinQNetwork):
+        if not isinstance(self.q_net, EnsembleQNetwork):
             return self.q_value(obs, actions).reshape(-1, 1)
-        index = actions.long().reshape(-1, 1, 1).expand(-1, self.n_critics, 1)
-        return self.q_net.critics(obs).gather(2, index).squeeze(2)
+        index = actions.long().reshape(1, -1, 1).expand(self.n_critics, -1, 1)
+        return self.q_net.critics(obs).gather(2, index).squeeze(2).t()
 
     def max_q(self, obs: PyTorchObs, double_q: bool) -> th.Tensor:
         """
@@ -195,11 +180,12 @@ class CEMQPolicy(BasePolicy):
     :param features_extractor_kwargs: Keyword arguments of the features extractor
     :param normalize_images: Divide image observations by 255
     :param optimizer_class: Optimizer
-    :param optimizer_kwargs: Keyword arguments of the optimizer
+    :param optimizer_kwargs: Keyword arguments of the optimizer (``fused=True`` unless ``fused`` or ``foreach`` is
+        given, where the optimizer has a fused form)
     """
 
-    q_net: ContinuousCritic
-    q_net_target: ContinuousCritic
+    q_net: ContinuousCritic | EnsembleCritic
+    q_net_target: ContinuousCritic | EnsembleCritic
 
     def __init__(
         self,
@@ -225,7 +211,7 @@ class CEMQPolicy(BasePolicy):
             features_extractor_class,
             cnn_extractor_kwargs(features_extractor_class, features_extractor_kwargs, normalize_images),
             optimizer_class=optimizer_class,
-            optimizer_kwargs=optimizer_kwargs,
+            optimizer_kwargs=fused_by_default(optimizer_class, optimizer_kwargs),
             normalize_images=normalize_images,
             squash_output=True,  # actions live in [-1, 1]; predict() unscales them to the env's bounds
         )
@@ -248,9 +234,9 @@ class CEMQPolicy(BasePolicy):
         self.q_net_target.set_training_mode(False)
         self.optimizer = self.optimizer_class(self.q_net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
 
-    def make_q_net(self) -> ContinuousCritic:
+    def make_q_net(self) -> ContinuousCritic | EnsembleCritic:
         features_extractor = self.make_features_extractor()
-        return ContinuousCritic(
+        critic = ContinuousCritic(
             self.observation_space,
             self.action_space,  # type: ignore[arg-type]
             net_arch=self.net_arch,
@@ -260,7 +246,9 @@ class CEMQPolicy(BasePolicy):
             normalize_images=self.normalize_images,
             n_critics=self.n_critics,
             share_features_extractor=False,  # the critic's loss trains its features extractor
-        ).to(self.device)
+        )
+        # one network: SB3's critic as it is; several: the same networks in one batched pass
+        return (critic if self.n_critics == 1 else EnsembleCritic(critic)).to(self.device)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -292,6 +280,8 @@ class CEMQPolicy(BasePolicy):
 
     def critic_values(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
         """:return: every critic's ``Q_phi(s, a)``, the regression's outputs, shape (batch, n_critics)"""
+        if isinstance(self.q_net, EnsembleCritic):
+            return self.q_net.critics(self.q_net.extract_features(obs, self.q_net.features_extractor), actions.float())
         # forward(), not q1_forward(): the latter computes the features without gradient
         return th.cat(self.q_net(obs, actions.float()), dim=1)
 
@@ -307,7 +297,9 @@ class CEMQPolicy(BasePolicy):
         with th.no_grad():
             return self.q_value(obs_tensor, scaled).cpu().numpy()
 
-    def cem_argmax(self, obs: PyTorchObs, q_net: ContinuousCritic, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor]:
+    def cem_argmax(
+        self, obs: PyTorchObs, q_net: ContinuousCritic | EnsembleCritic, deterministic: bool = False
+    ) -> tuple[th.Tensor, th.Tensor]:
         """
         :param obs: A batch of observations
         :param q_net: The critic to maximise
@@ -347,8 +339,10 @@ class CEMQPolicy(BasePolicy):
         return self.cem_argmax(observation, self.q_net, deterministic)[0]
 
 
-def min_over_critics(q_net: ContinuousCritic, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
+def min_over_critics(q_net: ContinuousCritic | EnsembleCritic, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
     """:return: ``min_j Q_j(s, a)`` over the critic's networks, from the features of ``s``, shape (batch,)"""
+    if isinstance(q_net, EnsembleCritic):
+        return q_net.critics(features, actions).min(dim=1).values
     inputs = th.cat([features, actions], dim=1)
     return th.cat([critic(inputs) for critic in q_net.q_networks], dim=1).min(dim=1).values
 
@@ -380,3 +374,72 @@ CONTINUOUS_POLICIES: dict[type[BasePolicy], type[BasePolicy]] = {
     CnnPolicy: ContinuousCnnPolicy,
     MultiInputPolicy: ContinuousMultiInputPolicy,
 }
+
+
+def upgrade_parameters(params: dict[str, dict[str, Any]], policy: BasePolicy) -> dict[str, dict[str, Any]]:
+    """
+    Zips saved by 0.2.x hold ``n_critics > 1`` as separate networks; the batched module holds each layer of all of
+    them as one tensor (member ``j`` at index ``j``). The policy's and the optimizer's states, converted.
+
+    :param params: the ``policy`` and ``policy.optimizer`` state dicts of a zip
+    :param policy: the policy they are loaded into
+    :return: ``params`` in the layout of ``policy``; unchanged when they are in it already
+    """
+    state = params.get("policy")
+    q_net = getattr(policy, "q_net", None)
+    if state is None or not isinstance(q_net, EnsembleQNetwork | EnsembleCritic):
+        return params
+    n = q_net.n_critics
+    layouts = []  # per network: the old members' key prefixes, the new prefix, the extractors' renamed prefixes
+    for net in ("q_net", "q_net_target"):
+        if isinstance(q_net, EnsembleQNetwork):
+            members = [f"{net}.q_net.", *(f"{net}.others.{j}.q_net." for j in range(n - 1))]
+            renamed = {f"{net}.others.{j}.features_extractor.": f"{net}.extractors.{j}." for j in range(n - 1)}
+            layouts.append((members, f"{net}.q_net.", renamed))
+        else:
+            layouts.append(([f"{net}.qf{j}." for j in range(n)], f"{net}.qf.", {}))
+    if not any(key.startswith(layouts[0][0][1]) for key in state):
+        return params  # already batched
+    sources: dict[str, list[str]] = {}  # new key -> the old keys it is made of, in the order of the state dict
+    for key in state:
+        for members, into, renamed in layouts:
+            if key.startswith(members[0]):
+                name = key[len(members[0]) :]
+                sources[into + name] = [prefix + name for prefix in members]
+                break
+            if any(key.startswith(prefix) for prefix in members[1:]):
+                break  # stacked with the first member's key
+            old = next((prefix for prefix in renamed if key.startswith(prefix)), None)
+            if old is not None:
+                sources[renamed[old] + key[len(old) :]] = [key]
+                break
+        else:
+            sources[key] = [key]
+    upgraded = dict(params)
+    upgraded["policy"] = {key: _stack([state[old] for old in olds]) for key, olds in sources.items()}
+    if "policy.optimizer" in params:
+        new_names = [name for name, _ in q_net.named_parameters()]
+        new_of = {old: new for new, olds in sources.items() for old in olds}
+        # the old parameters (not buffers) in their order, as the optimizer saw them
+        old_names = [key.removeprefix("q_net.") for key in state if new_of[key].removeprefix("q_net.") in new_names]
+        upgraded["policy.optimizer"] = _upgrade_optimizer(params["policy.optimizer"], old_names, new_names, sources)
+    return upgraded
+
+
+def _stack(tensors: list[th.Tensor]) -> th.Tensor:
+    return tensors[0] if len(tensors) == 1 else th.stack(tensors)
+
+
+def _upgrade_optimizer(
+    optimizer: dict[str, Any], old_names: list[str], new_names: list[str], sources: dict[str, list[str]]
+) -> dict[str, Any]:
+    """The optimizer's per-parameter state (Adam's moments) stacked as the parameters are."""
+    (group,) = optimizer["param_groups"]  # FQI's optimizer has one group: the Q-network's parameters
+    old_index = dict(zip(old_names, group["params"], strict=True))
+    state: dict[int, dict[str, Any]] = {}
+    for index, name in enumerate(new_names):
+        olds = [optimizer["state"].get(old_index[old.removeprefix("q_net.")]) for old in sources["q_net." + name]]
+        if all(old is not None for old in olds):
+            # the step counts are equal (one optimizer): the first one's
+            state[index] = {k: _stack([o[k] for o in olds]) if k != "step" else olds[0][k] for k in olds[0]}  # type: ignore[index]
+    return {"state": state, "param_groups": [{**group, "params": list(range(len(new_names)))}]}

@@ -2,6 +2,7 @@
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -27,6 +28,7 @@ from sb3_course.common.checks import (
     require_lr,
     require_seed,
 )
+from sb3_course.common.ensemble import EnsembleCritic, EnsembleQNetwork
 from sb3_course.common.obs import Observation, first_array, map_obs, take
 from sb3_course.common.safe_load import safe_load
 from sb3_course.common.spaces import UnsupportedSpaceError
@@ -117,6 +119,8 @@ class FQE:
         the first iteration, as SB3's) is used as it is, e.g. ``stable_baselines3.common.utils.ConstantSchedule``
     :param net_arch: hidden layers of the Q-network; None: ``[64, 64]`` for Discrete actions (SB3's DQN), ``[256,
         256]`` for Box actions (SB3's SAC)
+    :param n_critics: Q-networks fitted to the same targets, the estimate being their minimum (a pessimistic one), in
+        one batched pass as FQI's (``sb3_course.common.ensemble``); 1: one Q-network
     :param loss: ``"mse"`` (the regression of the paper) or ``"huber"``
     :param max_grad_norm: gradient clipping
     :param deterministic: Discrete actions: evaluate the model's greedy action (``predict(deterministic=True)``)
@@ -142,6 +146,7 @@ class FQE:
         final_batch_size: int | None = 1024,
         learning_rate: float | Schedule = 1e-3,
         net_arch: list[int] | None = None,
+        n_critics: int = 1,
         loss: str = "mse",
         max_grad_norm: float = 10.0,
         deterministic: bool = False,
@@ -158,6 +163,7 @@ class FQE:
         self.learning_rate, self.loss, self.max_grad_norm = learning_rate, loss, max_grad_norm
         self.epsilon, self.n_action_samples, self.target_batch_size = epsilon, n_action_samples, target_batch_size
         self.deterministic, self.allow_pickle, self.seed, self.algo = deterministic, allow_pickle, seed, algo
+        self.n_critics = n_critics
         self._check_arguments(net_arch, n_iterations)
         self.n_iterations = round(HORIZONS / (1.0 - gamma)) if n_iterations is None else n_iterations
         # a float: decayed linearly over the iterations (the schedule of progress remaining 1 -> 0)
@@ -176,7 +182,7 @@ class FQE:
         if seed is not None:
             set_random_seed(seed, using_cuda=self.device.type == "cuda")
         self.q_net = self._make_q_net()
-        self.optimizer = th.optim.Adam(self.q_net.parameters(), lr=self.lr_schedule(1.0))
+        self.optimizer = th.optim.Adam(self.q_net.parameters(), lr=self.lr_schedule(1.0), fused=True)
         self.result: FQEResult | None = None
 
     def _check_arguments(self, net_arch: list[int] | None, n_iterations: int | None) -> None:
@@ -185,6 +191,7 @@ class FQE:
             require_int(self, name, 1)
         require_int(dict(n_iterations=n_iterations), "n_iterations", 1, allow_none=True)
         require_int(self, "final_batch_size", 1, allow_none=True)
+        require_int(self, "n_critics", 1)
         if n_iterations is None and self.gamma == 1.0:
             raise ValueError(
                 "Invalid n_iterations=None with gamma=1.0: the number of iterations follows the horizon "
@@ -205,38 +212,54 @@ class FQE:
 
     # ---- the Q-network ----------------------------------------------------------------------------------------------
 
-    def _make_q_net(self) -> QNetwork | ContinuousCritic:
-        extractor: BaseFeaturesExtractor
+    def _make_extractor(self) -> BaseFeaturesExtractor:
         if isinstance(self.observation_space, spaces.Dict):
-            extractor = CombinedExtractor(self.observation_space)
-        elif is_image_space(self.observation_space):
-            extractor = NatureCNN(self.observation_space)  # type: ignore[arg-type]
-        else:
-            extractor = FlattenExtractor(self.observation_space)
+            return CombinedExtractor(self.observation_space)
+        if is_image_space(self.observation_space):
+            return NatureCNN(self.observation_space)  # type: ignore[arg-type]
+        return FlattenExtractor(self.observation_space)
+
+    def _make_q_net(self) -> QNetwork | EnsembleQNetwork | ContinuousCritic | EnsembleCritic:
         if isinstance(self.action_space, spaces.Discrete):
-            net = QNetwork(self.observation_space, self.action_space, extractor, extractor.features_dim, self.net_arch)
-        else:
-            assert isinstance(self.action_space, spaces.Box)
-            net = ContinuousCritic(  # type: ignore[assignment]
-                self.observation_space,
-                self.action_space,
-                self.net_arch,
-                extractor,
-                extractor.features_dim,
-                n_critics=1,
-                share_features_extractor=False,
-            )
-        return net.to(self.device)
+            net_args: list[dict[str, Any]] = []
+            for _ in range(self.n_critics):
+                extractor = self._make_extractor()
+                space = dict(observation_space=self.observation_space, action_space=self.action_space)
+                net_args.append(dict(space, features_extractor=extractor, features_dim=extractor.features_dim))
+            if self.n_critics == 1:
+                return QNetwork(**net_args[0], net_arch=self.net_arch).to(self.device)
+            return EnsembleQNetwork([dict(args, net_arch=self.net_arch) for args in net_args]).to(self.device)
+        assert isinstance(self.action_space, spaces.Box)
+        extractor = self._make_extractor()
+        critic = ContinuousCritic(
+            self.observation_space,
+            self.action_space,
+            self.net_arch,
+            extractor,
+            extractor.features_dim,
+            n_critics=self.n_critics,
+            share_features_extractor=False,
+        )
+        return (critic if self.n_critics == 1 else EnsembleCritic(critic)).to(self.device)
 
     def _to_tensor(self, obs: Observation) -> th.Tensor | dict[str, th.Tensor]:
         return obs_as_tensor(obs, self.device)  # type: ignore[arg-type]
 
+    def _critic_values(self, obs: th.Tensor | dict[str, th.Tensor], actions: th.Tensor) -> th.Tensor:
+        """
+        Every Q-network's ``Q_j(s_i, a_i)``, shape (batch, n_critics), the actions as the buffer stores them (Discrete:
+        the env's integers; Box: in [-1, 1]).
+        """
+        if isinstance(self.q_net, ContinuousCritic | EnsembleCritic):
+            return th.cat(self.q_net(obs, actions.float()), dim=1)
+        index = actions.long().reshape(-1, 1) - int(self.action_space.start)  # type: ignore[attr-defined]
+        if isinstance(self.q_net, EnsembleQNetwork):
+            return self.q_net.critics(obs).gather(2, index.unsqueeze(0).expand(self.n_critics, -1, 1)).squeeze(2).t()
+        return self.q_net(obs).gather(1, index)
+
     def _q(self, obs: th.Tensor | dict[str, th.Tensor], actions: th.Tensor) -> th.Tensor:
-        """``Q(s_i, a_i)``, the actions as the buffer stores them (Discrete: the env's integers; Box: in [-1, 1])."""
-        if isinstance(self.q_net, ContinuousCritic):
-            return self.q_net(obs, actions.float())[0].flatten()
-        start = int(self.action_space.start)  # type: ignore[attr-defined]
-        return self.q_net(obs).gather(1, actions.long().reshape(-1, 1) - start).flatten()
+        """``Q(s_i, a_i)`` (the minimum over the Q-networks), shape (batch,)"""
+        return self._critic_values(obs, actions).min(dim=1).values
 
     # ---- the evaluated policy ---------------------------------------------------------------------------------------
 
@@ -268,8 +291,8 @@ class FQE:
 
     def _expected_q(self, obs: th.Tensor | dict[str, th.Tensor], policy: th.Tensor) -> th.Tensor:
         """``E_{a ~ pi(.|s_i)} Q(s_i, a)`` for the output of :meth:`policy_of` (as a tensor)."""
-        if isinstance(self.q_net, ContinuousCritic):
-            q = [self.q_net(obs, policy[:, j])[0].flatten() for j in range(policy.shape[1])]
+        if isinstance(self.q_net, ContinuousCritic | EnsembleCritic):
+            q = [self._q(obs, policy[:, j]) for j in range(policy.shape[1])]
             return th.stack(q, dim=1).mean(dim=1)
         return (self.q_net(obs) * policy).sum(dim=1)
 
@@ -328,7 +351,9 @@ class FQE:
         self.q_net.set_training_mode(True)
         for obs, actions, target_q in sample_minibatches(self.data, targets, batch_size, self.gradient_steps, self._to_tensor):
             # one step towards argmin_phi sum_i loss(Q_phi(s_i, a_i), y_i)
-            loss = loss_fn(self._q(obs, actions), target_q)
+            values = self._critic_values(obs, actions)
+            # the sum of the Q-networks' losses as one reduction (n_critics x the mean over all)
+            loss = loss_fn(values, target_q.unsqueeze(1).expand_as(values)) * self.n_critics
             self.optimizer.zero_grad()
             loss.backward()
             th.nn.utils.clip_grad_norm_(self.q_net.parameters(), self.max_grad_norm)

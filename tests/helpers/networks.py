@@ -9,6 +9,8 @@ from stable_baselines3.common.preprocessing import get_flattened_obs_dim
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
+from sb3_course.common.ensemble import VectorizedLinear
+
 
 class FlattenBatchNormDropoutExtractor(BaseFeaturesExtractor):
     """SB3's test extractor (flatten, batch norm, dropout) that also records the mode of each of its calls."""
@@ -26,9 +28,17 @@ class FlattenBatchNormDropoutExtractor(BaseFeaturesExtractor):
         return self.dropout(self.batch_norm(self.flatten(observations)))
 
 
-def set_linear(layer: nn.Module, weight: Any, bias: Any) -> None:
-    """Set a ``Linear`` layer's weight and bias by hand (reshaped to the layer's)."""
-    assert isinstance(layer, nn.Linear)
+def set_linear(layer: nn.Module, weight: Any, bias: Any, member: int | None = None) -> None:
+    """
+    Set a ``Linear`` layer's weight and bias by hand (reshaped to the layer's); of a ``VectorizedLinear``, those of
+    its member ``member``.
+    """
+    if member is None:
+        assert isinstance(layer, nn.Linear)
+        layer_weight, layer_bias = layer.weight, layer.bias  # type: th.Tensor, th.Tensor
+    else:
+        assert isinstance(layer, VectorizedLinear)
+        layer_weight, layer_bias = layer.weight[member], layer.bias[member]
     with th.no_grad():
-        layer.weight.copy_(th.as_tensor(np.asarray(weight, dtype=np.float32).reshape(layer.weight.shape)))
-        layer.bias.copy_(th.as_tensor(np.asarray(bias, dtype=np.float32).reshape(layer.bias.shape)))
+        layer_weight.copy_(th.as_tensor(np.asarray(weight, dtype=np.float32).reshape(layer_weight.shape)))
+        layer_bias.copy_(th.as_tensor(np.asarray(bias, dtype=np.float32).reshape(layer_bias.shape)))
