@@ -15,6 +15,8 @@ For n_critics = 1 and 3 (``--n-critics``), on ``n_transitions`` synthetic CartPo
 
 Reports transitions/s (target pass) and gradient steps/s, each the median of the repeats, and the ratio FQI / plain.
 Run it with an older tree first on ``PYTHONPATH`` to measure that tree's FQI against the same plain loops.
+``--sweep-chunks 512 1024 1365 2048 4096 --n-critics 3`` measures only the target pass, FQI's and the plain loop's,
+with each chunk size.
 """
 
 import argparse
@@ -25,6 +27,7 @@ from collections.abc import Callable
 
 import numpy as np
 import torch as th
+from fqi_target_pass import fill_synthetic
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
@@ -50,13 +53,7 @@ def make_model(args: argparse.Namespace, n_critics: int) -> FQI:
         seed=0,
         device="cpu",
     )
-    buffer, rng = model.replay_buffer, np.random.default_rng(0)
-    buffer.observations[:] = rng.standard_normal(buffer.observations.shape, dtype=np.float32)
-    buffer.next_observations[:] = rng.standard_normal(buffer.next_observations.shape, dtype=np.float32)
-    buffer.actions[:] = rng.integers(0, 2, size=buffer.actions.shape)
-    buffer.rewards[:] = 1.0
-    buffer.dones[:] = rng.random(buffer.dones.shape) < 0.02
-    buffer.full, buffer.pos = True, 0
+    fill_synthetic(model)
     model.set_logger(configure(None, []))
     return model
 
@@ -159,6 +156,30 @@ def measure(args: argparse.Namespace, n_critics: int) -> dict[str, object]:
     }
 
 
+def sweep_chunks(args: argparse.Namespace, n_critics: int) -> dict[str, float]:
+    """The target pass (transitions/s, medians) of FQI and of the plain loop with chunks of each of ``--sweep-chunks``."""
+    model = make_model(args, n_critics)
+    th.manual_seed(0)
+    nets = [nn.Sequential(*create_mlp(4, 2, args.net_arch)) for _ in range(n_critics)]
+    data = model.transitions()
+    runs: dict[str, Callable[[], object]] = {}
+    for chunk in args.sweep_chunks:
+
+        def fqi_pass(chunk: int = chunk) -> th.Tensor:
+            model.target_batch_size = chunk * n_critics  # FQI divides it by n_critics
+            return model.compute_targets(data)
+
+        runs[f"fqi_{chunk}"] = fqi_pass
+        runs[f"plain_{chunk}"] = plain_target_pass(nets, model, chunk)
+    times: dict[str, list[float]] = {name: [] for name in runs}
+    for run in runs.values():
+        run()
+    for _ in range(args.repeats):
+        for name, run in runs.items():
+            times[name].append(seconds(run))
+    return {name: args.n_transitions / statistics.median(values) for name, values in times.items()}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--n-transitions", type=int, default=200_000)
@@ -168,12 +189,14 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--gradient-steps", type=int, default=1000)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--sweep-chunks", type=int, nargs="+", help="only the target pass, with these chunk sizes")
     parser.add_argument("--optimizer-kwargs", help="FQI's optimizer_kwargs as JSON, e.g. '{\"fused\": false}'")
     args = parser.parse_args()
     th.set_num_threads(1)
     results: dict[str, object] = {"args": vars(args)}
     for n_critics in args.n_critics:
-        results[f"n_critics={n_critics}"] = measure(args, n_critics)
+        measured = sweep_chunks(args, n_critics) if args.sweep_chunks else measure(args, n_critics)
+        results[f"n_critics={n_critics}"] = measured
     print(json.dumps(results, indent=1))
 
 

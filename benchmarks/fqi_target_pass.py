@@ -21,6 +21,17 @@ from stable_baselines3.common.logger import configure
 from sb3_course import FQI
 
 
+def fill_synthetic(model: FQI) -> None:
+    """Fills the model's whole replay buffer with random CartPole-v1-shaped transitions (seeded)."""
+    buffer, rng = model.replay_buffer, np.random.default_rng(0)
+    buffer.observations[:] = rng.standard_normal(buffer.observations.shape, dtype=np.float32)
+    buffer.next_observations[:] = rng.standard_normal(buffer.next_observations.shape, dtype=np.float32)
+    buffer.actions[:] = rng.integers(0, 2, size=buffer.actions.shape)
+    buffer.rewards[:] = 1.0
+    buffer.dones[:] = rng.random(buffer.dones.shape) < 0.02
+    buffer.full, buffer.pos = True, 0
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--n-transitions", type=int, default=1_000_000)
@@ -38,13 +49,8 @@ def main() -> None:
         double_q=args.double_q, gradient_steps=100, n_iterations=1, policy_kwargs=dict(net_arch=args.net_arch),
         seed=0, device="cpu",
     )  # fmt: skip
-    buffer, rng, n = model.replay_buffer, np.random.default_rng(0), args.n_transitions
-    buffer.observations[:] = rng.standard_normal(buffer.observations.shape, dtype=np.float32)
-    buffer.next_observations[:] = rng.standard_normal(buffer.next_observations.shape, dtype=np.float32)
-    buffer.actions[:] = rng.integers(0, 2, size=buffer.actions.shape)
-    buffer.rewards[:] = 1.0
-    buffer.dones[:] = rng.random(buffer.dones.shape) < 0.02
-    buffer.full, buffer.pos = True, 0
+    fill_synthetic(model)
+    n = args.n_transitions
 
     data = model.transitions()
     assert len(data) == n
