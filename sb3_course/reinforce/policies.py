@@ -1,5 +1,6 @@
 """REINFORCE policies: a stochastic actor and, only when the value baseline is used, a separate critic V_phi(s)."""
 
+from collections.abc import Callable
 from functools import partial
 from typing import Any
 
@@ -13,6 +14,7 @@ from stable_baselines3.common.distributions import (
     make_proba_distribution,
 )
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import preprocess_obs
 from stable_baselines3.common.torch_layers import (
     BaseFeaturesExtractor,
     CombinedExtractor,
@@ -21,6 +23,8 @@ from stable_baselines3.common.torch_layers import (
 )
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
+from torch.nn import functional as F
+from torch.nn.modules import module as module_hooks
 
 from sb3_course.common.torch_layers import CNN_EXTRACTORS, DQN2013CNN, cnn_extractor_kwargs
 
@@ -158,28 +162,64 @@ class REINFORCEPolicy(BasePolicy):
         :param obs: Observation (a tensor, or a dict of tensors)
         :return: the action distribution ``pi_theta(.|s)``
         """
-        latent = self.actor(self.extract_features(obs, self.features_extractor))
-        mean_actions = self.action_net(latent)
+        return self._distribution(self.action_net(self.actor(self.extract_features(obs, self.features_extractor))))
+
+    def _distribution(self, mean_actions: th.Tensor) -> Distribution:
+        """:return: the action distribution of the action net's output"""
         if isinstance(self.action_dist, DiagGaussianDistribution):
             return self.action_dist.proba_distribution(mean_actions, self.log_std)
         return self.action_dist.proba_distribution(action_logits=mean_actions)  # type: ignore[call-arg]
 
     def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         """
-        Sample actions (the rollout's hot path).
+        Sample actions (the rollouts call :meth:`rollout_sampler`'s function instead: the same actions, faster).
 
         :param obs: Observation
         :param deterministic: Take the mode of the distribution instead of sampling
         :return: actions, shaped as the action space (with a batch dimension)
         """
+        return self._actions(self.action_net(self.actor(self.extract_features(obs, self.features_extractor))), deterministic)
+
+    def _actions(self, mean_actions: th.Tensor, deterministic: bool = False) -> th.Tensor:
+        """:return: actions sampled from the action net's output, shaped as the action space (with a batch dimension)"""
         if not isinstance(self.action_dist, CategoricalDistribution):
-            return self._predict(obs, deterministic).reshape((-1, *self.action_space.shape))  # type: ignore[misc]
-        logits = self.action_net(self.actor(self.extract_features(obs, self.features_extractor)))
+            actions = self._distribution(mean_actions).get_actions(deterministic=deterministic)
+            return actions.reshape((-1, *self.action_space.shape))  # type: ignore[misc]
         if deterministic:
-            return logits.argmax(dim=-1)
+            return mean_actions.argmax(dim=-1)
         # Gumbel-max trick: argmax(logits + G), G = -log(Exp(1)), is a sample of Categorical(softmax(logits)),
         # drawn without building a torch Distribution at every step
-        return (logits - th.empty_like(logits).exponential_().log()).argmax(dim=-1)
+        return (mean_actions - th.empty_like(mean_actions).exponential_().log()).argmax(dim=-1)
+
+    def rollout_sampler(self) -> Callable[[PyTorchObs], th.Tensor]:
+        """
+        :meth:`forward` for the steps of one rollout (call it at the rollout's start): the same actions from the same
+        random numbers, with the network's layers called as plain functions (``F.linear`` of a ``Linear``'s
+        parameters, ``Tensor.flatten`` for a ``Flatten``, any other layer's ``forward``) instead of through
+        ``nn.Module.__call__``, whose dispatch of the 8 modules of the MLP policy was close to half of a CartPole-v1
+        step's forward (8 envs, one thread: 45 us -> 25 us). That dispatch only runs hooks: with a hook (or a
+        compiled module) anywhere in the policy, the function is the policy itself. Hooks added during the rollout
+        apply from the next one.
+
+        :return: ``obs -> actions`` (sampled, not deterministic), to be called under ``th.no_grad()``
+        """
+        if _dispatch_matters(self):
+            return self
+        layers = [
+            *_layer_functions(self.features_extractor),
+            *_layer_functions(self.actor),
+            *_layer_functions(self.action_net),
+        ]
+        observation_space, normalize_images = self.observation_space, self.normalize_images
+
+        def sample(obs: PyTorchObs) -> th.Tensor:
+            # extract_features: the same preprocessing, then the layers
+            features: Any = preprocess_obs(obs, observation_space, normalize_images=normalize_images)
+            for layer in layers:
+                features = layer(features)
+            return self._actions(features)
+
+        return sample
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         return self.get_distribution(observation).get_actions(deterministic=deterministic)
@@ -201,6 +241,36 @@ class REINFORCEPolicy(BasePolicy):
         if not self.value_baseline:
             raise ValueError("This policy has no critic: it was built with value_baseline=False (baseline != 'value')")
         return self.value_net(self.extract_features(obs, self.vf_features_extractor)).flatten()
+
+
+def _dispatch_matters(policy: nn.Module) -> bool:
+    """Whether ``nn.Module.__call__`` does more than call ``forward`` in some module of ``policy`` (hooks, compiled)."""
+    # torch's private registries: one that a later torch renames counts as holding a hook (the safe answer)
+    hooks = ("_forward_pre_hooks", "_forward_hooks", "_backward_pre_hooks", "_backward_hooks")
+    if any(getattr(module_hooks, "_global" + name, True) for name in hooks):
+        return True
+    return any(
+        any(getattr(module, name, True) for name in hooks) or getattr(module, "_compiled_call_impl", None) is not None
+        for module in policy.modules()
+    )
+
+
+def _layer_functions(module: nn.Module) -> list[Callable[[th.Tensor], th.Tensor]]:
+    """
+    :return: functions that, applied in turn, compute ``module(x)`` for a module without hooks: a ``Sequential``'s
+        layers one by one, ``F.linear`` with a ``Linear``'s parameters, ``Tensor.flatten`` for a ``Flatten`` (and the
+        ``Flatten`` of a ``FlattenExtractor``), else ``module.forward``
+    """
+    if type(module) is nn.Sequential:
+        return [function for layer in module for function in _layer_functions(layer)]
+    if type(module) is FlattenExtractor:
+        return _layer_functions(module.flatten)
+    if type(module) is nn.Flatten:
+        start_dim, end_dim = module.start_dim, module.end_dim
+        return [lambda x: x.flatten(start_dim, end_dim)]
+    if type(module) is nn.Linear:
+        return [partial(F.linear, weight=module.weight, bias=module.bias)]
+    return [module.forward]
 
 
 MlpPolicy = REINFORCEPolicy

@@ -213,13 +213,14 @@ class REINFORCE(SavesRandomState, OnPolicyAlgorithm):
         episode_buffer: EpisodeBuffer = rollout_buffer  # type: ignore[assignment]
         self.policy.set_training_mode(False)
         callback.on_rollout_start()
+        # (built after on_rollout_start: a hook a callback adds there counts)
+        sample = self.policy.rollout_sampler()
+        # the Gaussian's samples are stored as drawn; the env gets them clipped to its bounds
+        bounds = (self.action_space.low, self.action_space.high) if isinstance(self.action_space, spaces.Box) else None
         while episode_buffer.n_finished < self.n_episodes:
             with th.no_grad():
-                actions = self.policy(obs_as_tensor(self._last_obs, self.device)).cpu().numpy()  # type: ignore[arg-type]
-            # the Gaussian's samples are stored as drawn; the env gets them clipped to its bounds
-            clipped_actions = actions
-            if isinstance(self.action_space, spaces.Box):
-                clipped_actions = np.clip(actions, self.action_space.low, self.action_space.high)
+                actions = sample(obs_as_tensor(self._last_obs, self.device)).cpu().numpy()  # type: ignore[arg-type]
+            clipped_actions = actions if bounds is None else np.clip(actions, *bounds)
             new_obs, rewards, dones, infos = env.step(clipped_actions)
             self.num_timesteps += env.num_envs
             # the first NaN / inf stops training before anything uses it
