@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The reference comparisons that docs/benchmarks.md quotes (benchmarks/reference/*.json), made with `sb3-course compare`.
 # One budget per env for all algorithms; the seeds reported (10...) are not the seeds the shipped hyperparameters
-# were tuned on (0-4 for REINFORCE, 0-5 and 20-29 for FQI on CartPole (reported on 20-29, then 30-39), 0 for FQI's Acrobot first guess, 0-2 for the tabular methods; the zoo's own entries for A2C / PPO / DQN / QR-DQN).
+# were tuned on (0-4 for REINFORCE on CartPole, 0-9 on Acrobot (reported on 40-49 in docs/benchmarks.md), 0-5 and 20-29 for FQI on CartPole (reported on 20-29, then 30-39), 0 for FQI's Acrobot first guess, 0-2 for the tabular methods; the zoo's own entries for A2C / PPO / DQN / QR-DQN).
 # About an hour and a half of 2 cores. Resumable: run it again and the finished runs are reused.
 #   bash benchmarks/reference.sh [NAME ...]       # default: all of them
 set -euo pipefail

@@ -12,8 +12,9 @@
 # misses (the worst: a greedy policy letting the cart drift off the track) were the tuning seeds of the next step:
 # n_critics=3 and K=20, S=50 (the same gradient steps, twice the Bellman backups) gave 5 of 5 within 25k and 5 of 5
 # stable on seeds 22, 24, 25, 26, 28 (zoo runs, docs/benchmarks.md). Epsilon decays over 7.5k steps; gamma 0.98, N=1000.
-# Report seeds 30-39, fixed before the run (benchmarks/reference/cartpole_report2.json, 2026-12-20): >= 475 within
-# 25k on 10 of 10, stable for the last 3 evaluations on 10 of 10 (the issue's bar: 9 and 9), final IQM 500.0.
+# Report seeds 30-39, fixed before the run (2026-12-20): >= 475 within 25k on 10 of 10, stable for the last 3
+# evaluations on 10 of 10 (the issue's bar: 9 and 9), final IQM 500.0. Rerun 2026-12-24 with the critics in one
+# batched pass (other float rounding; benchmarks/reference/cartpole_report2.json): 9 of 10 and 9 of 10, IQM 500.0.
 # Offline (20k gradient steps from zoo DQN buffers; tuning: DQN seeds 0-1, report: 10-14): this entry's S=50 lets the
 # targets diverge on 3 of the 7 datasets (final >= 475 on 0 of 2 tuning, 4 of 5 report datasets); with
 # `-params gradient_steps:100` (the S of the 2-network entry) the final model scores >= 475 on 2 of 2 and 5 of 5.
