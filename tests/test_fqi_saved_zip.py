@@ -16,6 +16,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
+from gymnasium import spaces
+from helpers.envs import SpaceEnv
 from stable_baselines3.common.save_util import load_from_zip_file
 
 from sb3_course import FQI, safe_load
@@ -88,3 +90,32 @@ def test_fqi_cem_zip_saved_before_loads_and_trains_on() -> None:
     model.learn(100, reset_num_timesteps=False)
     np.testing.assert_allclose(model.action_value(obs, actions), saved["action_values_after_learn"], rtol=1e-5)
     assert not np.allclose(saved["action_values_after_learn"], saved["action_values"], rtol=1e-3)
+
+
+def test_fqi_0_2_layout_with_features_extractors_converts() -> None:
+    """
+    Networks with features extractors of their own (an image policy, ``n_critics=2``) in the 0.2.x layout (critic 0 at
+    ``q_net.*``, critic 1 at ``q_net.others.0.*``) load into the batched module as the same weights. The 0.2.x state
+    dict is made here from a trained model by undoing the stacking (such a zip is megabytes; the conversion of a real
+    one was checked once by hand: the same Q-values to 0.0).
+    """
+    env = SpaceEnv(observation_space=spaces.Box(0, 255, (36, 36, 1), np.uint8), action_space=spaces.Discrete(3))
+    kwargs: dict[str, Any] = dict(buffer_size=100, train_freq=40, n_iterations=1, gradient_steps=2, batch_size=8, device="cpu")
+    model = FQI("CnnPolicy", env, learning_starts=40, policy_kwargs=dict(n_critics=2), seed=0, **kwargs).learn(80)
+    assert isinstance(model.policy.q_net, EnsembleQNetwork) and model.policy.q_net.extractors is not None
+    batched = model.policy.state_dict()
+    old: dict[str, th.Tensor] = {}
+    for key, value in batched.items():
+        net, rest = key.split(".", 1)
+        if rest.startswith("q_net."):  # a stacked layer: member 0 at its place, member 1 under others.0
+            old[key], old[f"{net}.others.0.{rest}"] = value[0], value[1]
+        elif rest.startswith("extractors.0."):
+            old[f"{net}.others.0.features_extractor." + rest.removeprefix("extractors.0.")] = value
+        else:
+            old[key] = value
+    fresh = FQI("CnnPolicy", env, policy_kwargs=dict(n_critics=2), seed=1, **kwargs)
+    assert not all(th.equal(value, batched[key]) for key, value in fresh.policy.state_dict().items())
+    fresh.set_parameters({"policy": old}, exact_match=False)
+    loaded = fresh.policy.state_dict()
+    assert loaded.keys() == batched.keys()
+    assert all(th.equal(loaded[key], value) for key, value in batched.items())
