@@ -18,14 +18,12 @@ fps = environment steps / wall-clock seconds of ``learn()``; the cost of a varia
 the share of the run's time it saves.
 """
 
-import argparse
 import json
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
-import torch as th
-from throughput import learn_fps
+from throughput import alternated, learn_fps
 
 from sb3_course import REINFORCE
 from sb3_course.common import finite
@@ -75,17 +73,7 @@ def measure(variant: str, timesteps: int, seed: int) -> float:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--timesteps", type=int, default=100_000)
-    parser.add_argument("--repeats", type=int, default=3)
-    args = parser.parse_args()
-    th.set_num_threads(1)
-    fps: dict[str, list[float]] = {variant: [] for variant in VARIANTS}
-    for repeat in range(args.repeats):
-        for variant in VARIANTS:
-            fps[variant].append(measure(variant, args.timesteps, seed=repeat))
-            print(f"{variant:24s} repeat {repeat}: {fps[variant][-1]:8.0f} fps", flush=True)
-    median = {variant: sorted(values)[len(values) // 2] for variant, values in fps.items()}
+    fps, median = alternated(__doc__ or "", list(VARIANTS), measure)
     cost = {variant: 1.0 - median["all on"] / median[variant] for variant in VARIANTS}
     print(json.dumps({"fps": fps, "median_fps": median, "share_of_time_saved": cost}))
 

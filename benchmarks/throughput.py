@@ -13,6 +13,7 @@ repeat and of the medians.
 import argparse
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -54,18 +55,31 @@ def measure(algo: str, timesteps: int, seed: int) -> float:
     return learn_fps(ALGOS[algo], timesteps, seed)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def alternated(
+    doc: str, names: list[str], measure: Callable[[str, int, int], float]
+) -> tuple[dict[str, list[float]], dict[str, float]]:
+    """
+    Parses ``--timesteps`` / ``--repeats``, then measures every name in turn, repeat after repeat (seed = repeat), with
+    one torch thread.
+
+    :return: the fps of every name per repeat, and their medians
+    """
+    parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--timesteps", type=int, default=100_000)
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     th.set_num_threads(1)
-    fps: dict[str, list[float]] = {algo: [] for algo in ALGOS}
+    fps: dict[str, list[float]] = {name: [] for name in names}
+    width = max(len(name) for name in names) + 1
     for repeat in range(args.repeats):
-        for algo in ALGOS:
-            fps[algo].append(measure(algo, args.timesteps, seed=repeat))
-            print(f"{algo:9s} repeat {repeat}: {fps[algo][-1]:8.0f} fps", flush=True)
-    median = {algo: sorted(values)[len(values) // 2] for algo, values in fps.items()}
+        for name in names:
+            fps[name].append(measure(name, args.timesteps, repeat))
+            print(f"{name:{width}s} repeat {repeat}: {fps[name][-1]:8.0f} fps", flush=True)
+    return fps, {name: sorted(values)[len(values) // 2] for name, values in fps.items()}
+
+
+def main() -> None:
+    fps, median = alternated(__doc__ or "", list(ALGOS), measure)
     ratios = [r / a for r, a in zip(fps["reinforce"], fps["a2c"], strict=True)]
     print(json.dumps({"fps": fps, "ratio_per_repeat": ratios, "ratio_of_medians": median["reinforce"] / median["a2c"]}))
 

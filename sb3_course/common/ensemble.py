@@ -155,3 +155,23 @@ class EnsembleCritic(BaseModel):
         """:return: as ``ContinuousCritic``: each network's ``Q_j(s, a)``, shape (batch, 1); the features trained"""
         values = self.critics(self.extract_features(obs, self.features_extractor), actions)
         return tuple(values.unsqueeze(2).unbind(1))
+
+
+def critic_values(q_net: nn.Module, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
+    """
+    Each network's ``Q_j(s_i, a_i)``, the regression's outputs, of any of the Q-functions of FQI and FQE.
+
+    :param q_net: SB3's ``QNetwork`` or ``ContinuousCritic``, or their batched ensembles
+    :param obs: observations
+    :param actions: Discrete: action indices (from 0); Box: actions scaled to ``[-1, 1]``
+    :return: shape (batch, n_critics)
+    """
+    if isinstance(q_net, EnsembleQNetwork):
+        index = actions.long().reshape(1, -1, 1).expand(q_net.n_critics, -1, 1)
+        return q_net.critics(obs).gather(2, index).squeeze(2).t()
+    if isinstance(q_net, EnsembleCritic):
+        return q_net.critics(q_net.extract_features(obs, q_net.features_extractor), actions.float())
+    if isinstance(q_net, ContinuousCritic):
+        # forward(), not q1_forward(): the latter computes the features without gradient
+        return th.cat(q_net(obs, actions.float()), dim=1)
+    return q_net(obs).gather(1, actions.long().reshape(-1, 1))

@@ -20,7 +20,7 @@ from torch import nn
 
 from sb3_course.common.cem import cem_maximize, seeded_generator
 from sb3_course.common.checks import require_float, require_int
-from sb3_course.common.ensemble import EnsembleCritic, EnsembleQNetwork
+from sb3_course.common.ensemble import EnsembleCritic, EnsembleQNetwork, critic_values
 from sb3_course.common.obs import Observation
 from sb3_course.common.optim import fused_by_default
 from sb3_course.common.torch_layers import DQN2013CNN, cnn_extractor_kwargs
@@ -99,10 +99,7 @@ class FQIPolicy(DQNPolicy):
 
     def critic_values(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
         """:return: every Q-network's ``Q_phi(s, a)``, the regression's outputs, shape (batch, n_critics)"""
-        if not isinstance(self.q_net, EnsembleQNetwork):
-            return self.q_value(obs, actions).reshape(-1, 1)
-        index = actions.long().reshape(1, -1, 1).expand(self.n_critics, -1, 1)
-        return self.q_net.critics(obs).gather(2, index).squeeze(2).t()
+        return critic_values(self.q_net, obs, actions)
 
     def max_q(self, obs: PyTorchObs, double_q: bool) -> th.Tensor:
         """
@@ -280,10 +277,7 @@ class CEMQPolicy(BasePolicy):
 
     def critic_values(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
         """:return: every critic's ``Q_phi(s, a)``, the regression's outputs, shape (batch, n_critics)"""
-        if isinstance(self.q_net, EnsembleCritic):
-            return self.q_net.critics(self.q_net.extract_features(obs, self.q_net.features_extractor), actions.float())
-        # forward(), not q1_forward(): the latter computes the features without gradient
-        return th.cat(self.q_net(obs, actions.float()), dim=1)
+        return critic_values(self.q_net, obs, actions)
 
     def action_value(self, observations: Observation, actions: np.ndarray) -> np.ndarray:
         """

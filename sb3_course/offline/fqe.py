@@ -28,8 +28,9 @@ from sb3_course.common.checks import (
     require_lr,
     require_seed,
 )
-from sb3_course.common.ensemble import EnsembleCritic, EnsembleQNetwork
+from sb3_course.common.ensemble import EnsembleCritic, EnsembleQNetwork, critic_values
 from sb3_course.common.obs import Observation, first_array, map_obs, take
+from sb3_course.common.optim import fused_by_default
 from sb3_course.common.safe_load import safe_load
 from sb3_course.common.spaces import UnsupportedSpaceError
 from sb3_course.common.targets import TensorObs, frozen_targets
@@ -182,7 +183,9 @@ class FQE:
         if seed is not None:
             set_random_seed(seed, using_cuda=self.device.type == "cuda")
         self.q_net = self._make_q_net()
-        self.optimizer = th.optim.Adam(self.q_net.parameters(), lr=self.lr_schedule(1.0), fused=True)
+        self.optimizer = th.optim.Adam(
+            self.q_net.parameters(), lr=self.lr_schedule(1.0), **fused_by_default(th.optim.Adam, None)
+        )
         self.result: FQEResult | None = None
 
     def _check_arguments(self, net_arch: list[int] | None, n_iterations: int | None) -> None:
@@ -250,12 +253,9 @@ class FQE:
         Every Q-network's ``Q_j(s_i, a_i)``, shape (batch, n_critics), the actions as the buffer stores them (Discrete:
         the env's integers; Box: in [-1, 1]).
         """
-        if isinstance(self.q_net, ContinuousCritic | EnsembleCritic):
-            return th.cat(self.q_net(obs, actions.float()), dim=1)
-        index = actions.long().reshape(-1, 1) - int(self.action_space.start)  # type: ignore[attr-defined]
-        if isinstance(self.q_net, EnsembleQNetwork):
-            return self.q_net.critics(obs).gather(2, index.unsqueeze(0).expand(self.n_critics, -1, 1)).squeeze(2).t()
-        return self.q_net(obs).gather(1, index)
+        if isinstance(self.action_space, spaces.Discrete):
+            actions = actions.long() - int(self.action_space.start)
+        return critic_values(self.q_net, obs, actions)
 
     def _q(self, obs: th.Tensor | dict[str, th.Tensor], actions: th.Tensor) -> th.Tensor:
         """``Q(s_i, a_i)`` (the minimum over the Q-networks), shape (batch,)"""
